@@ -5,8 +5,12 @@ scipy.signal.dlsim on the same system and input, in the same run, on one core.
 
 Systems: the sampled DSS loop of the rig (case 1, excitation filter in series, sensor
 noise), the sampled RTRI hybrid loop of the rig (case 2) and the DSS-controlled RPB at
-50 km/h with its roller excitation. Times are CPU seconds of this process (the machine may
-be shared); each figure is the best of a few repeats.
+50 km/h with its roller excitation. Each figure is the best of a few repeats, as wall time
+and as CPU seconds of this process, each with its ratio to dlsim's in the same unit. The
+compiled kernel runs alone ("1 thread") and with a second thread faulting the output's
+pages in ("2 threads"); CPU seconds add both threads' time, so for it only the wall time
+says how long the caller waits (and needs a second core free: print ``uptime`` beside it).
+BLAS is held to one thread, so dlsim and the block recursion use one core.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from rpb_opt.analysis.excitation import excitation_filter, white_noise  # noqa: 
 from rpb_opt.analysis.rig import build_loops  # noqa: E402
 from rpb_opt.analysis.rpb import rpb_loops  # noqa: E402
 from rpb_opt.analysis.timesim import (  # noqa: E402
+    _auto_threads,
     _outputs_pattern,
     _quotient,
     simulate_discrete,
@@ -42,13 +47,11 @@ from rpb_opt.families.rpb import roller_excitation, rpb_setup  # noqa: E402
 from rpb_opt.models.rpb import TRACK_INPUTS  # noqa: E402
 
 
-def _best(fn, repeat: int) -> tuple[float, np.ndarray]:
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t = time.process_time()
-        out = fn()
-        best = min(best, time.process_time() - t)
-    return best, out
+def _timed(fn) -> tuple[float, float, np.ndarray]:
+    """Wall and CPU seconds of one call, and its result."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w, time.process_time() - c, out
 
 
 def systems(duration_s: float):
@@ -104,42 +107,47 @@ def _output_floor(N: int, p: int) -> np.ndarray:
 def bench_one(name: str, sys_, u: np.ndarray) -> None:
     A, B, C, D = sys_.A, sys_.B, sys_.C, sys_.D
     x0 = np.zeros(sys_.n)
-    simulate_discrete(A, B, C, D, u[:10])  # build the kernels once (cached on disk)
+    for threads in (1, 2):  # build the kernels once (cached on disk)
+        simulate_discrete(A, B, C, D, u[:10], threads=threads)
     _outputs_pattern(A, B, C, D, u[:10], x0)
-    t_ref, y_ref = _best(lambda: scipy.signal.dlsim((A, B, C, D, sys_.dt), u)[1], 1)
+    w_ref, c_ref, y_ref = _timed(lambda: scipy.signal.dlsim((A, B, C, D, sys_.dt), u)[1])
     scale = np.abs(y_ref).max(axis=0)
     scale[scale == 0] = 1.0
-    print(f"{name}: {sys_.n} states, {u.shape[1]} inputs, {C.shape[0]} outputs, {len(u)} samples")
-    print(f"  scipy.signal.dlsim : {1e3 * t_ref:9.1f} ms")
     Aq = _quotient(A, B, C, x0)[0]
+    auto = _auto_threads(Aq.shape[0], u.shape[0] * C.shape[0] * 8)
+    print(f"{name}: {sys_.n} states, {u.shape[1]} inputs, {C.shape[0]} outputs, {len(u)} samples")
+    print(f"  {'scipy.signal.dlsim':22s} : wall {1e3 * w_ref:7.1f} ms, CPU {1e3 * c_ref:7.1f} ms")
     runs = {
-        "c": lambda: simulate_discrete(A, B, C, D, u, method="c"),
+        "c, 1 thread": lambda: simulate_discrete(A, B, C, D, u, method="c", threads=1),
+        "c, 2 threads": lambda: simulate_discrete(A, B, C, D, u, method="c", threads=2),
         "c, not lumped": lambda: _outputs_pattern(A, B, C, D, u, x0),
         "blocks": lambda: simulate_discrete(A, B, C, D, u, method="blocks"),
         "output floor": lambda: _output_floor(len(u), C.shape[0]),
     }
     if Aq.shape == A.shape:
         del runs["c, not lumped"]
-    best = dict.fromkeys(runs, np.inf)
+    best = {key: [np.inf, np.inf] for key in runs}
     outs = {}
-    for _ in range(5):  # alternately: the machine's load changes between repeats
+    for _ in range(7):  # alternately: the machine's load changes between repeats
         for key, fn in runs.items():
-            t, outs[key] = _best(fn, 1)
-            best[key] = min(best[key], t)
-    for key, t in best.items():
+            w, c, outs[key] = _timed(fn)
+            best[key] = [min(best[key][0], w), min(best[key][1], c)]
+    for key, (w, c) in best.items():
         err = (
             ""
             if key == "output floor"
             else f", max rel. diff {np.max(np.abs(outs[key] - y_ref) / scale):.1e}"
         )
-        print(f"  {key:18s} : {1e3 * t:9.1f} ms, {t_ref / t:7.1f} x dlsim{err}")
+        print(f"  {key:22s} : wall {1e3 * w:7.1f} ms, {w_ref / w:6.1f} x dlsim; "
+              f"CPU {1e3 * c:7.1f} ms, {c_ref / c:6.1f} x dlsim{err}")  # fmt: skip
+    print(f"  simulate_discrete (default) takes {auto} thread{'s' if auto > 1 else ''}")
     if Aq.shape != A.shape:
         print(f"  lumped: {A.shape[0]} -> {Aq.shape[0]} states, {np.count_nonzero(A)} -> "
               f"{np.count_nonzero(Aq)} nonzeros of A")  # fmt: skip
 
 
 def main(duration_s: float = 60.0) -> None:
-    print(f"record {duration_s:g} s; CPU seconds, best of repeats")
+    print(f"record {duration_s:g} s; best of repeats; load average {os.getloadavg()}")
     for name, sys_, u in systems(duration_s):
         bench_one(name, sys_, u)
 

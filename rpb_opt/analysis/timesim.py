@@ -39,8 +39,9 @@ __all__ = ["simulate_discrete", "compiled_kernel_available", "build_library"]
 _CFLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=fast"]
 # tuned for the build machine (the cache key holds its CPU); plain -O3 where refused
 _CFLAGS_NATIVE = ["-march=native"]
-_CFLAGS_KERNEL = ["-O3", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast"]
+_CFLAGS_KERNEL = ["-O3", "-fPIC", "-shared", "-std=gnu99", "-ffp-contract=fast", "-pthread"]
 _SMALL = 32  # up to this many states: 4-row columns only (as fast as any cover measured)
+_POPULATE_BYTES = 8 << 20  # outputs from this size on: their pages faulted in a second thread
 _MAX_STATES = 160  # generated code and stack arrays grow as n^2; beyond, the block recursion
 
 
@@ -109,6 +110,54 @@ typedef double vwu __attribute__((vector_size(8 * W), aligned(8)));
 #define LD(p) (*(const vwu *)(p))
 """
 
+_THREADED_HEAD = r"""
+/* rpb_simulate_populated: the same recursion while a second thread faults the pages of Y
+   in (MADV_POPULATE_WRITE: writable, zeroed by the kernel, contents of pages already
+   written left as they are, so no race with the recursion's stores), 2 MB at a time ahead
+   of it; the outputs are written with non-temporal stores (Y 64-byte aligned). Returns 1
+   when the thread ran, 0 when it could not be started (the recursion faults its own pages),
+   -1 when it could not be joined. */
+#include <pthread.h>
+#include <stdint.h>
+#include <sys/mman.h>
+#ifndef MADV_POPULATE_WRITE
+#define MADV_POPULATE_WRITE 23 /* Linux >= 5.14; refused (EINVAL) before */
+#endif
+#define PAGE 4096
+#define CHUNK (2u << 20)
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#define SV 8
+#define STREAM(d, s) _mm512_stream_pd((d), _mm512_load_pd(s))
+#define FENCE() _mm_sfence()
+#elif defined(__AVX__)
+#include <immintrin.h>
+#define SV 4
+#define STREAM(d, s) _mm256_stream_pd((d), _mm256_load_pd(s))
+#define FENCE() _mm_sfence()
+#elif defined(__SSE2__)
+#include <emmintrin.h>
+#define SV 2
+#define STREAM(d, s) _mm_stream_pd((d), _mm_load_pd(s))
+#define FENCE() _mm_sfence()
+#else
+#define SV 1
+#define STREAM(d, s) (*(d) = *(s))
+#define FENCE() ((void)0)
+#endif
+struct span { uintptr_t lo, hi; };
+static void *populate(void *arg)
+{
+    const struct span *s = arg;
+    for (uintptr_t a = s->lo; a < s->hi; a += CHUNK) {
+        uintptr_t e = s->hi - a > CHUNK ? a + CHUNK : s->hi;
+        if (madvise((void *)a, e - a, MADV_POPULATE_WRITE) != 0)
+            break; /* refused: the recursion's stores fault the rest */
+    }
+    return 0;
+}
+"""
+
 
 @cache
 def _avx512() -> bool:
@@ -168,24 +217,12 @@ def _emit_sum(items, name: str, vec: str) -> tuple[list[str], dict[int, str]]:
     return lines, acc
 
 
-def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
+def _step_lines(plans, n: int, m: int, p: int, W: int, store: list[str]) -> list[str]:
+    """The loop over the samples: y[t] (the vectors ``yn``, written by ``store``), then
+    x[t+1] into ``x``."""
     iA, iB, iC, iD = plans
     gx, gy = -(-n // W), -(-p // W)
-    ka, kb, kc, kd = (max(len(x), 1) for x in plans)
     body = [
-        f"#define W {W}",
-        _KERNEL_HEAD,
-        "void rpb_simulate(long N, const double *Ap, const double *Bp, const double *Cp,",
-        "                  const double *Dp, const double *restrict u, const double *x0,",
-        "                  double *restrict Y)",
-        "{",
-        f"    vw A[{ka}], B[{kb}], C[{kc}], D[{kd}];",
-        "    memcpy(A, Ap, sizeof A); memcpy(B, Bp, sizeof B);",
-        "    memcpy(C, Cp, sizeof C); memcpy(D, Dp, sizeof D);",
-        f"    double xb[{(gx + 2) * W}];  /* the state between W zeros: diagonals read past it */",
-        f"    double *x = xb + {W};",
-        "    memset(xb, 0, sizeof xb);",
-        f"    memcpy(x, x0, sizeof(double) * {n});",
         "    for (long t = 0; t < N; ++t) {",
         f"        const double *restrict ut = u + t * {m};",
         f"        vw xn[{gx}], yn[{gy}];",
@@ -198,8 +235,58 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
             terms = [a[g] for a in (a1, a2) if g in a]  # (C x) + (D u), (A x) + (B u): dlsim's sums
             body.append(f"        {dst}[{g}] = {' + '.join(terms) if terms else '(vw){0}'};")
         if dst == "yn":
-            body.append(f"        memcpy(Y + t * {p}, yn, sizeof(double) * {p});")
-    body += [f"        memcpy(x, xn, sizeof(double) * {n});", "    }", "}", ""]
+            body += store
+    return [*body, f"        memcpy(x, xn, sizeof(double) * {n});", "    }"]
+
+
+def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
+    gx = -(-n // W)
+    ka, kb, kc, kd = (max(len(x), 1) for x in plans)
+    head = [
+        "    const double *restrict u, const double *x0, double *restrict Y)",
+        "{",
+        f"    vw A[{ka}], B[{kb}], C[{kc}], D[{kd}];",
+        "    memcpy(A, Ap, sizeof A); memcpy(B, Bp, sizeof B);",
+        "    memcpy(C, Cp, sizeof C); memcpy(D, Dp, sizeof D);",
+        f"    double xb[{(gx + 2) * W}];  /* the state between W zeros: diagonals read past it */",
+        f"    double *x = xb + {W};",
+        "    memset(xb, 0, sizeof xb);",
+        f"    memcpy(x, x0, sizeof(double) * {n});",
+    ]
+    args = "(long N, const double *Ap, const double *Bp, const double *Cp, const double *Dp,"
+    plain = [f"        memcpy(Y + t * {p}, yn, sizeof(double) * {p});"]
+    # the outputs of 8 samples (8p doubles: whole cache lines of a 64-byte aligned Y) are
+    # gathered in L1 and streamed out past the caches, one aligned vector at a time
+    stream = [
+        f"        memcpy(stage + (t & 7) * {p}, yn, sizeof(double) * {p});",
+        "        if ((t & 7) == 7)",
+        f"            for (int i = 0; i < {8 * p}; i += SV)",
+        f"                STREAM(Y + (t - 7) * {p} + i, stage + i);",
+    ]
+    body = [
+        f"#define W {W}",
+        _KERNEL_HEAD,
+        "void rpb_simulate" + args,
+        *head,
+        *_step_lines(plans, n, m, p, W, plain),
+        "}",
+        _THREADED_HEAD,
+        "int rpb_simulate_populated" + args,
+        *head,
+        "    struct span s = {((uintptr_t)Y + PAGE - 1) & ~(uintptr_t)(PAGE - 1),",
+        f"                     (uintptr_t)(Y + N * {p}) & ~(uintptr_t)(PAGE - 1)}};",
+        "    pthread_t th;",
+        "    int started = s.hi > s.lo && pthread_create(&th, 0, populate, &s) == 0;",
+        f"    double stage[{8 * p}] __attribute__((aligned(64)));",
+        *_step_lines(plans, n, m, p, W, stream),
+        "    FENCE();",
+        "    for (long t = N & ~7L; t < N; ++t)  /* the last N mod 8 samples */",
+        f"        memcpy(Y + t * {p}, stage + (t & 7) * {p}, sizeof(double) * {p});",
+        "    if (started && pthread_join(th, 0) != 0) return -1;",
+        "    return started;",
+        "}",
+        "",
+    ]
     return "\n".join(body)
 
 
@@ -236,13 +323,16 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool):
     dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
     fn.argtypes = [ctypes.c_long, dbl, dbl, dbl, dbl, dbl, dbl, dbl]
     fn.restype = None
+    populated = lib.rpb_simulate_populated
+    populated.argtypes = fn.argtypes
+    populated.restype = ctypes.c_int
     gathers = []
     for plan, rows in zip(plans, (n, n, p, p), strict=True):
         r = np.array([[g * W + i for i in range(W)] for g, _, _, _ in plan], dtype=int)
         c = np.array([cols for _, _, _, cols in plan], dtype=int)
         keep = (c >= 0) & (r < rows)
         gathers.append((np.where(keep, r, 0), np.where(keep, c, 0), keep))
-    return fn, order, gathers
+    return fn, populated, order, gathers
 
 
 def _vectors(M: np.ndarray, gather) -> np.ndarray:
@@ -252,18 +342,34 @@ def _vectors(M: np.ndarray, gather) -> np.ndarray:
     return np.ascontiguousarray(np.where(keep, M[r, c], 0.0)).reshape(-1)
 
 
-def _outputs_pattern(A, B, C, D, u, x0):
-    """The kernel generated for the nonzero pattern of these matrices, or None."""
+def _aligned_empty(N: int, p: int) -> np.ndarray:
+    """An uninitialised (N, p) C-ordered array whose data start on a 64-byte boundary."""
+    buf = np.empty(N * p + 8)
+    off = (-buf.ctypes.data % 64) // 8
+    return buf[off : off + N * p].reshape(N, p)
+
+
+def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1):
+    """The kernel generated for the nonzero pattern of these matrices, or None. With
+    ``threads=2`` the output's pages are faulted in by a second thread while the recursion
+    runs (``rpb_simulate_populated``); the same sums in the same order, so the same outputs
+    to the bit."""
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     masks = np.concatenate([(M != 0).ravel() for M in (A, B, C, D)]).tobytes()
     plan = _kernel_plan(n, m, p, masks, _avx512())
     if plan is None:
         return None
-    fn, o, gathers = plan
+    fn, populated, o, gathers = plan
     mats = (A[np.ix_(o, o)], B[o], C[:, o], D)
     vecs = [_vectors(M, g) for M, g in zip(mats, gathers, strict=True)]
-    Y = np.empty((u.shape[0], p))
-    fn(u.shape[0], *vecs, np.ascontiguousarray(u), np.ascontiguousarray(x0[o]), Y)
+    args = (np.ascontiguousarray(u), np.ascontiguousarray(x0[o]))
+    if threads == 1:
+        Y = np.empty((u.shape[0], p))
+        fn(u.shape[0], *vecs, *args, Y)
+        return Y
+    Y = _aligned_empty(u.shape[0], p)
+    if populated(u.shape[0], *vecs, *args, Y) < 0:
+        raise RuntimeError("the page-faulting thread of the time simulation could not be joined")
     return Y
 
 
@@ -337,6 +443,19 @@ def _quotient(A, B, C, x0):
     return A[reps] @ E, B[reps], C @ E, x0[reps]
 
 
+def _auto_threads(n: int, out_bytes: int) -> int:
+    """2 where a second CPU is there to fault the output in, the output is large enough for
+    that to pay for the thread and the recursion slow enough for the thread to stay ahead
+    of it (more than ``_SMALL`` states: on the rig's loops it measured slower), else 1."""
+    if n <= _SMALL or out_bytes < _POPULATE_BYTES:
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
+
+
 def compiled_kernel_available() -> bool:
     """True when the C state recursion could be built and loaded on this machine."""
     return _kernel_plan(1, 1, 1, np.ones(4, bool).tobytes(), _avx512()) is not None
@@ -379,9 +498,15 @@ def simulate_discrete(
     u: np.ndarray,
     x0: np.ndarray | None = None,
     method: str = "auto",
+    threads: int | None = None,
 ) -> np.ndarray:
     """Outputs y (N, p) of the discrete system for inputs ``u`` (N, m) or (N,), from ``x0``
-    (default 0): what ``scipy.signal.dlsim((A, B, C, D, dt), u)[1]`` returns."""
+    (default 0): what ``scipy.signal.dlsim((A, B, C, D, dt), u)[1]`` returns.
+
+    ``threads`` (compiled method only): 1 runs the recursion alone; 2 adds a thread that
+    faults the output's pages in while the recursion runs (the same outputs to the bit);
+    None takes 2 for systems of more than ``_SMALL`` states with outputs of at least
+    ``_POPULATE_BYTES`` where this process may run on two or more CPUs, else 1."""
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     C = np.asarray(C, dtype=float)
@@ -395,13 +520,17 @@ def simulate_discrete(
     x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(n)
     if method not in ("auto", "c", "blocks"):
         raise ValueError(f"method must be 'auto', 'c' or 'blocks', got {method!r}")
+    if threads not in (None, 1, 2):
+        raise ValueError(f"threads must be None, 1 or 2, got {threads!r}")
     if u.shape[0] == 0 or n == 0 or C.shape[0] == 0:
         return u @ D.T
     if method != "blocks":
         y = None
         if n <= _MAX_STATES:
             Aq, Bq, Cq, xq = _quotient(A, B, C, x0)
-            y = _outputs_pattern(Aq, Bq, Cq, D, u, xq)
+            if threads is None:
+                threads = _auto_threads(Aq.shape[0], u.shape[0] * C.shape[0] * 8)
+            y = _outputs_pattern(Aq, Bq, Cq, D, u, xq, threads)
         if y is not None:
             return y
         if method == "c":

@@ -2,6 +2,8 @@
 the sampled DSS rig loop, the DSS-controlled RPB and both hybrid schemes, each with its
 excitation filter in series and sensor noise on its inputs."""
 
+import os
+
 import numpy as np
 import pytest
 import scipy.signal
@@ -30,12 +32,18 @@ def _rel_error(y: np.ndarray, ref: np.ndarray) -> float:
 
 
 def _check(sys: StateSpace, u: np.ndarray, x0=None, tol=1e-10) -> None:
+    """Both methods against dlsim; the compiled one alone and with the page-faulting
+    thread, which must give the same outputs to the bit."""
     x0v = np.zeros(sys.n) if x0 is None else x0
     ref = scipy.signal.dlsim((sys.A, sys.B, sys.C, sys.D, sys.dt), u, x0=x0v)[1]
     for method in METHODS:
-        y = simulate_discrete(sys.A, sys.B, sys.C, sys.D, u, x0, method=method)
+        y = simulate_discrete(sys.A, sys.B, sys.C, sys.D, u, x0, method=method, threads=1)
         assert y.shape == ref.shape
         assert _rel_error(y, ref) < tol, method
+        if method == "c":
+            y2 = simulate_discrete(sys.A, sys.B, sys.C, sys.D, u, x0, method=method, threads=2)
+            assert y2.flags.c_contiguous and y2.flags.writeable
+            assert np.array_equal(y2, y)
 
 
 def test_the_compiled_kernel_builds():
@@ -245,3 +253,70 @@ def test_the_rpb_loop_is_lumped(root):
     aug = series_input(exc, L.sampled, list(TRACK_INPUTS))
     Aq = _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[0]
     assert (aug.n, Aq.shape[0]) == (96, 72)
+
+
+def _random_system(rng, n, m, p, dt=0.01) -> StateSpace:
+    A = rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.4)
+    A *= 0.97 / np.max(np.abs(np.linalg.eigvals(A)))
+    return StateSpace(
+        A,
+        rng.standard_normal((n, m)),
+        rng.standard_normal((p, n)) * (rng.random((p, n)) < 0.3),
+        rng.standard_normal((p, m)),
+        tuple(f"u{i}" for i in range(m)),
+        tuple(f"y{i}" for i in range(p)),
+        dt,
+    )
+
+
+def test_threaded_path_on_strided_fortran_and_one_dimensional_inputs():
+    """The page-faulting thread with inputs that are not C-ordered (a Fortran-ordered array,
+    every second row of a larger one), an initial state, a 1-D input, records shorter than
+    the 8 samples the outputs are streamed by and not a multiple of them, and a system
+    without outputs: dlsim's outputs, the same as the single-threaded kernel's."""
+    rng = np.random.default_rng(21)
+    sys = _random_system(rng, 40, 3, 6)
+    x0 = rng.standard_normal(40)
+    uf = np.asfortranarray(rng.standard_normal((20_003, 3)))
+    _check(sys, uf, x0=x0, tol=1e-12)
+    wide = rng.standard_normal((2 * 9_001, 5))
+    _check(sys, wide[::2, 1:4], x0=x0, tol=1e-12)
+    for N in (1, 7, 8, 9, 1_001):
+        _check(sys, rng.standard_normal((N, 3)), x0=x0, tol=1e-12)
+    one = _random_system(rng, 36, 1, 4)
+    u1 = rng.standard_normal(30_000)
+    ref = scipy.signal.dlsim((one.A, one.B, one.C, one.D, one.dt), u1)[1]
+    for threads in (1, 2):
+        y = simulate_discrete(one.A, one.B, one.C, one.D, u1, threads=threads)
+        assert _rel_error(y, ref) < 1e-12
+    none = simulate_discrete(sys.A, sys.B, np.zeros((0, 40)), np.zeros((0, 3)), uf, threads=2)
+    assert none.shape == (20_003, 0)
+
+
+def test_the_thread_is_taken_for_large_systems_and_outputs_with_two_cpus():
+    """``threads=None``: the page-faulting thread for the RPB-sized loop when the process may
+    run on two CPUs, not on one CPU (the process's real affinity, restored afterwards), not
+    for small systems or short records; a bad value is refused."""
+    from rpb_opt.analysis.timesim import _POPULATE_BYTES, _SMALL, _auto_threads
+
+    cpus = os.sched_getaffinity(0)
+    assert _auto_threads(_SMALL, 10 * _POPULATE_BYTES) == 1
+    assert _auto_threads(72, _POPULATE_BYTES - 8) == 1
+    assert _auto_threads(72, _POPULATE_BYTES) == (2 if len(cpus) >= 2 else 1)
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        assert _auto_threads(72, _POPULATE_BYTES) == 1
+    finally:
+        os.sched_setaffinity(0, cpus)
+    with pytest.raises(ValueError, match="threads"):
+        simulate_discrete(np.eye(1), [[1.0]], [[1.0]], [[0.0]], np.ones(4), threads=3)
+
+
+def test_threaded_outputs_are_aligned_for_streaming_stores():
+    """The outputs the thread's kernel streams out start on a 64-byte boundary and hold
+    exactly what is returned (no value of the padding leaks in)."""
+    from rpb_opt.analysis.timesim import _aligned_empty
+
+    for N, p in ((1, 1), (9, 5), (300, 36)):
+        Y = _aligned_empty(N, p)
+        assert Y.shape == (N, p) and Y.ctypes.data % 64 == 0 and Y.flags.c_contiguous
