@@ -204,9 +204,12 @@ def _cover(mask: np.ndarray, W: int, diagonals: bool) -> list[tuple[int, int, in
     return sorted(items, key=lambda it: (it[1], it[2]))  # same operand together: one load
 
 
-def _emit_sum(items, name: str, vec: str) -> tuple[list[str], dict[int, str]]:
-    """C statements accumulating ``name`` (the vectors) times ``vec`` per row group."""
-    lines, acc = [], {}
+def _emit_sum(
+    items, name: str, vec: str, acc: dict[int, str] | None = None
+) -> tuple[list[str], dict[int, str]]:
+    """C statements accumulating ``name`` (the vectors) times ``vec`` per row group, into
+    the accumulators ``acc`` (row group -> C name) where given."""
+    lines, acc = [], {} if acc is None else acc
     for k, (g, kind, j, _) in enumerate(items):
         term = f"{name}[{k}] * {vec}[{j}]" if kind == 0 else f"{name}[{k}] * LD({vec} + ({j}))"
         if g in acc:
@@ -219,16 +222,25 @@ def _emit_sum(items, name: str, vec: str) -> tuple[list[str], dict[int, str]]:
 
 def _step_lines(plans, n: int, m: int, p: int, W: int, store: list[str]) -> list[str]:
     """The loop over the samples: y[t] (the vectors ``yn``, written by ``store``), then
-    x[t+1] into ``x``."""
-    iA, iB, iC, iD = plans
+    x[t+1] into ``x``; with factored columns (:func:`_factor_columns`) their signals
+    s = V x first, and U s added to A x after its other columns."""
+    iA, iB, iC, iD, iU, iV = plans
     gx, gy = -(-n // W), -(-p // W)
     body = [
         "    for (long t = 0; t < N; ++t) {",
         f"        const double *restrict ut = u + t * {m};",
         f"        vw xn[{gx}], yn[{gy}];",
     ]
+    if iV:
+        body.append(f"        double s[{max(i for i, _ in iV) + 1}];")
+        seen = set()
+        for q, (i, j) in enumerate(iV):
+            body.append(f"        s[{i}] {'+=' if i in seen else '='} V[{q}] * x[{j}];")
+            seen.add(i)
     for prod, feed, dst, groups in ((iC, iD, "yn", gy), (iA, iB, "xn", gx)):
         l1, a1 = _emit_sum(prod, "C" if dst == "yn" else "A", "x")
+        if dst == "xn" and iU:
+            l1 += _emit_sum(iU, "U", "s", a1)[0]
         l2, a2 = _emit_sum(feed, "D" if dst == "yn" else "B", "ut")
         body += l1 + l2
         for g in range(groups):
@@ -241,13 +253,16 @@ def _step_lines(plans, n: int, m: int, p: int, W: int, store: list[str]) -> list
 
 def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
     gx = -(-n // W)
-    ka, kb, kc, kd = (max(len(x), 1) for x in plans)
+    ka, kb, kc, kd, ku, kv = (max(len(x), 1) for x in plans)
     head = [
-        "    const double *restrict u, const double *x0, double *restrict Y)",
+        "    const double *Up, const double *Vp, const double *restrict u, const double *x0,",
+        "    double *restrict Y)",
         "{",
-        f"    vw A[{ka}], B[{kb}], C[{kc}], D[{kd}];",
+        f"    vw A[{ka}], B[{kb}], C[{kc}], D[{kd}], U[{ku}];",
+        f"    double V[{kv}];",
         "    memcpy(A, Ap, sizeof A); memcpy(B, Bp, sizeof B);",
         "    memcpy(C, Cp, sizeof C); memcpy(D, Dp, sizeof D);",
+        "    memcpy(U, Up, sizeof U); memcpy(V, Vp, sizeof V);",
         f"    double xb[{(gx + 2) * W}];  /* the state between W zeros: diagonals read past it */",
         f"    double *x = xb + {W};",
         "    memset(xb, 0, sizeof xb);",
@@ -291,27 +306,33 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
 
 
 @cache
-def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool):
-    """Covers of the four patterns and the compiled kernel. Of the states as given or with
+def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
+    """Covers of the patterns and the compiled kernel. Of the states as given or with
     the coupled ones last (:func:`_order`), vectors of 4 or (where ``wide``: AVX-512) 8
     doubles, with or without diagonals, the cover with the fewest vectors, counting a
     vector of 8 and a cover with diagonals (a read of the state across two of the previous
     step's stores, which stalls each step) as 1.25: the RPB loop takes coupled-last, 8,
     diagonals (340 vectors; 610 before). Systems of up to ``_SMALL`` states (the rig's
-    loops) take columns of 4 only: on them 8-wide vectors and diagonals measured slower."""
+    loops) take columns of 4 only: on them 8-wide vectors and diagonals measured slower.
+    ``packed`` holds the patterns of A, B, C, D and, for ``k`` factored signals, of U
+    (n, k) and V (k, n) (:func:`_factor_columns`); U is covered by columns."""
     flat = np.frombuffer(packed, dtype=bool)
-    parts = np.split(flat, np.cumsum([n * n, n * m, p * n]))
-    mA, mB, mC, mD = (
-        x.reshape(s) for x, s in zip(parts, [(n, n), (n, m), (p, n), (p, m)], strict=True)
-    )
+    shapes = [(n, n), (n, m), (p, n), (p, m), (n, k), (k, n)]
+    parts = np.split(flat, np.cumsum([a * b for a, b in shapes[:-1]]))
+    mA, mB, mC, mD, mU, mV = (x.reshape(s) for x, s in zip(parts, shapes, strict=True))
+    full = mA | ((mU.astype(int) @ mV.astype(int)) > 0)
     best = None
-    for order in (np.arange(n), _order(mA)):
-        oA, oB, oC = mA[np.ix_(order, order)], mB[order], mC[:, order]
+    for order in (np.arange(n), _order(full)):
+        oA, oB, oC, oU = mA[np.ix_(order, order)], mB[order], mC[:, order], mU[order]
+        pos = np.empty(n, dtype=int)
+        pos[order] = np.arange(n)
+        iV = [(i, int(j)) for i in range(k) for j in np.sort(pos[np.flatnonzero(mV[i])])]
         for W in (4, 8) if wide and n > _SMALL else (4,):
             for d in (False, True) if n > _SMALL else (False,):
                 plans = (_cover(oA, W, d), _cover(oB, W, False), _cover(oC, W, d),
-                         _cover(mD, W, False))  # fmt: skip
-                cost = sum(len(x) for x in plans) * (1.25 if W == 8 else 1.0) * (1.25 if d else 1.0)
+                         _cover(mD, W, False), _cover(oU, W, False), iV)  # fmt: skip
+                vectors = sum(len(x) for x in plans[:5])
+                cost = vectors * (1.25 if W == 8 else 1.0) * (1.25 if d else 1.0)
                 if best is None or cost < best[0]:
                     best = (cost, order, W, plans)
     _, order, W, plans = best
@@ -321,18 +342,19 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool):
         return None
     fn = lib.rpb_simulate
     dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
-    fn.argtypes = [ctypes.c_long, dbl, dbl, dbl, dbl, dbl, dbl, dbl]
+    fn.argtypes = [ctypes.c_long, *[dbl] * 9]
     fn.restype = None
     populated = lib.rpb_simulate_populated
     populated.argtypes = fn.argtypes
     populated.restype = ctypes.c_int
     gathers = []
-    for plan, rows in zip(plans, (n, n, p, p), strict=True):
+    for plan, rows in zip(plans[:5], (n, n, p, p, n), strict=True):
         r = np.array([[g * W + i for i in range(W)] for g, _, _, _ in plan], dtype=int)
         c = np.array([cols for _, _, _, cols in plan], dtype=int)
         keep = (c >= 0) & (r < rows)
         gathers.append((np.where(keep, r, 0), np.where(keep, c, 0), keep))
-    return fn, populated, order, gathers
+    iV = np.array(plans[5], dtype=int).reshape(-1, 2)
+    return fn, populated, order, gathers, iV
 
 
 def _vectors(M: np.ndarray, gather) -> np.ndarray:
@@ -349,20 +371,72 @@ def _aligned_empty(N: int, p: int) -> np.ndarray:
     return buf[off : off + N * p].reshape(N, p)
 
 
-def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1):
-    """The kernel generated for the nonzero pattern of these matrices, or None. With
-    ``threads=2`` the output's pages are faulted in by a second thread while the recursion
-    runs (``rpb_simulate_populated``); the same sums in the same order, so the same outputs
-    to the bit."""
+def _factor_columns(A: np.ndarray, W: int):
+    """Groups of columns of the dense rows (those of :func:`_order`) that are multiples of
+    one column u: A[dense, j] = v_j u for j in the group, to rounding (2e-16 relative on the
+    RPB loop). Such a group adds u (s) with s = sum_j v_j x_j, one signal computed once
+    per step, instead of each column; it pays where the columns span more than one vector
+    of W rows and the group has at least 3 columns. In the RPB loop these are the
+    excitation-to-plant couplings (the disturbance input matrix times each roller
+    component's generator output map, rank 1 per component): 4 groups of 8-10 columns.
+    Returns A without the groups' entries in the dense rows, U (n, k) and V (k, n), or
+    None."""
+    n = A.shape[0]
+    dense = np.flatnonzero(np.count_nonzero(A, axis=1) > n // 4)
+    if n <= _SMALL or dense.size <= W:
+        return None
+    sub = A[dense]
+    groups: dict[bytes, list[tuple[np.ndarray, list[int]]]] = {}
+    for j in range(n):
+        a = sub[:, j]
+        nz = a != 0
+        if np.count_nonzero(nz) <= W:
+            continue
+        d = a / a[np.argmax(np.abs(a))]
+        for rep, cols in groups.setdefault(nz.tobytes(), []):
+            if np.max(np.abs(d - rep)) <= 1e-13:
+                cols.append(j)
+                break
+        else:
+            groups[nz.tobytes()].append((d, [j]))
+    found = [cols for gs in groups.values() for _, cols in gs if len(cols) >= 3]
+    if not found:
+        return None
+    Ar, U, V = A.copy(), np.zeros((n, len(found))), np.zeros((len(found), n))
+    for i, cols in enumerate(found):
+        blk = sub[:, cols]
+        u = blk[:, np.argmax(np.linalg.norm(blk, axis=0))]
+        U[dense, i] = u
+        V[i, cols] = blk.T @ u / (u @ u)
+        Ar[np.ix_(dense, cols)] = 0.0
+    return Ar, U, V
+
+
+def _aligned_empty(N: int, p: int) -> np.ndarray:
+    """An uninitialised (N, p) C-ordered array whose data start on a 64-byte boundary."""
+    buf = np.empty(N * p + 8)
+    off = (-buf.ctypes.data % 64) // 8
+    return buf[off : off + N * p].reshape(N, p)
+
+
+def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True):
+    """The kernel generated for the nonzero pattern of these matrices (with the factored
+    columns of :func:`_factor_columns` where ``factor``), or None. With ``threads=2`` the
+    output's pages are faulted in by a second thread while the recursion runs
+    (``rpb_simulate_populated``); the same sums in the same order, so the same outputs to
+    the bit."""
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    masks = np.concatenate([(M != 0).ravel() for M in (A, B, C, D)]).tobytes()
-    plan = _kernel_plan(n, m, p, masks, _avx512())
+    fac = _factor_columns(A, 8 if _avx512() else 4) if factor else None
+    Ar, U, V = (A, np.zeros((n, 0)), np.zeros((0, n))) if fac is None else fac
+    masks = np.concatenate([(M != 0).ravel() for M in (Ar, B, C, D, U, V)]).tobytes()
+    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1])
     if plan is None:
         return None
-    fn, populated, o, gathers = plan
-    mats = (A[np.ix_(o, o)], B[o], C[:, o], D)
+    fn, populated, o, gathers, iV = plan
+    mats = (Ar[np.ix_(o, o)], B[o], C[:, o], D, U[o])
     vecs = [_vectors(M, g) for M, g in zip(mats, gathers, strict=True)]
-    args = (np.ascontiguousarray(u), np.ascontiguousarray(x0[o]))
+    vs = V[:, o][iV[:, 0], iV[:, 1]] if iV.size else np.zeros(1)
+    args = (np.ascontiguousarray(vs), np.ascontiguousarray(u), np.ascontiguousarray(x0[o]))
     if threads == 1:
         Y = np.empty((u.shape[0], p))
         fn(u.shape[0], *vecs, *args, Y)
@@ -458,7 +532,7 @@ def _auto_threads(n: int, out_bytes: int) -> int:
 
 def compiled_kernel_available() -> bool:
     """True when the C state recursion could be built and loaded on this machine."""
-    return _kernel_plan(1, 1, 1, np.ones(4, bool).tobytes(), _avx512()) is not None
+    return _kernel_plan(1, 1, 1, np.ones(4, bool).tobytes(), _avx512(), 0) is not None
 
 
 def _outputs_blocks(A, B, C, D, u, x0) -> np.ndarray:

@@ -320,3 +320,58 @@ def test_threaded_outputs_are_aligned_for_streaming_stores():
     for N, p in ((1, 1), (9, 5), (300, 36)):
         Y = _aligned_empty(N, p)
         assert Y.shape == (N, p) and Y.ctypes.data % 64 == 0 and Y.flags.c_contiguous
+
+
+def test_proportional_columns_of_the_dense_rows_are_factored():
+    """A filter driving dense rows through one input direction (columns u v_j, rank 1, as
+    the roller excitation drives the RPB plant): the group is found, U V equals the block to
+    rounding, the simulation equals dlsim's with and without the factoring; a column moved
+    off the direction by 1e-9 stays out of the group, as do the sparse rows' entries."""
+    from rpb_opt.analysis.timesim import _factor_columns
+
+    rng = np.random.default_rng(17)
+    nf, nd, m, p = 12, 20, 2, 5
+    n = nf + nd + 8
+    A = np.zeros((n, n))
+    A[:nf, :nf] = np.diag(np.full(nf, 0.6)) + np.diag(np.full(nf - 1, 0.2), -1)  # the filter
+    u_dir = rng.standard_normal(nd)
+    v = rng.standard_normal(nf)
+    A[nf : nf + nd, :nf] = np.outer(u_dir, v) * 0.05  # rank 1: the filter's output, one input
+    A[nf : nf + nd, nf:] = rng.standard_normal((nd, nd + 8)) * 0.04  # dense rows
+    A[nf + nd :, nf + nd :] = np.diag(np.full(8, 0.3))
+    A[nf + nd :, nf] = 0.1
+    A *= 0.96 / np.max(np.abs(np.linalg.eigvals(A)))
+    B = np.zeros((n, m))
+    B[0, 0] = 1.0
+    B[nf:, 1] = rng.standard_normal(nd + 8) * 0.1
+    C = rng.standard_normal((p, n)) * (rng.random((p, n)) < 0.3)
+    D = np.zeros((p, m))
+    Ar, U, V = _factor_columns(A, 8)
+    dense = np.flatnonzero(np.count_nonzero(A, axis=1) > n // 4)
+    assert U.shape == (n, 1) and set(np.flatnonzero(V[0])) == set(range(nf))
+    assert set(np.flatnonzero(U[:, 0])) <= set(dense)
+    np.testing.assert_allclose(Ar + U @ V, A, rtol=0, atol=1e-15 * np.abs(A).max())
+    sys = StateSpace(A, B, C, D, ("a", "b"), tuple("vwxyz"), 0.01)
+    _check(sys, rng.standard_normal((5000, m)), x0=rng.standard_normal(n), tol=1e-12)
+    A2 = A.copy()
+    A2[nf + 3, 4] *= 1 + 1e-9
+    Ar2, U2, V2 = _factor_columns(A2, 8)
+    assert 4 not in np.flatnonzero(V2[0]) and len(np.flatnonzero(V2[0])) == nf - 1
+    assert _factor_columns(A[:, :], 32) is None  # the columns span no more than one vector
+
+
+def test_the_rpb_loops_excitation_columns_are_factored(root):
+    """The lumped RPB loop: the roller excitation's couplings into the plant's dense rows
+    are four groups of proportional columns (one per excitation component, 34 columns)."""
+    from rpb_opt.analysis.timesim import _factor_columns, _quotient
+
+    cfg = load_rpb_config(root / "configs/rpb/rpb_50kmh.yaml")
+    setup = rpb_setup(cfg)
+    V = cfg.speed_kmh / 3.6
+    L = rpb_loops(setup, V)
+    exc = roller_excitation(cfg, V, setup.design.value("frame.half_wheelbase"))
+    aug = series_input(exc, L.sampled, list(TRACK_INPUTS))
+    Aq = _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[0]
+    Ar, U, Vf = _factor_columns(Aq, 8)
+    assert U.shape[1] == 4 and np.count_nonzero(Vf) == 34
+    assert np.abs(Ar + U @ Vf - Aq).max() <= 1e-15 * np.abs(Aq).max()
