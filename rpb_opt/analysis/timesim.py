@@ -386,20 +386,22 @@ def _factor_columns(A: np.ndarray, W: int):
     if n <= _SMALL or dense.size <= W:
         return None
     sub = A[dense]
-    groups: dict[bytes, list[tuple[np.ndarray, list[int]]]] = {}
-    for j in range(n):
-        a = sub[:, j]
-        nz = a != 0
-        if np.count_nonzero(nz) <= W:
-            continue
-        d = a / a[np.argmax(np.abs(a))]
-        for rep, cols in groups.setdefault(nz.tobytes(), []):
-            if np.max(np.abs(d - rep)) <= 1e-13:
-                cols.append(j)
-                break
-        else:
-            groups[nz.tobytes()].append((d, [j]))
-    found = [cols for gs in groups.values() for _, cols in gs if len(cols) >= 3]
+    cand = np.flatnonzero(np.count_nonzero(sub, axis=0) > W)
+    if cand.size < 3:
+        return None
+    S = sub[:, cand]
+    Dn = S / S[np.argmax(np.abs(S), axis=0), np.arange(cand.size)]  # each column by its pivot
+    # columns on one grid point of the normalised values (and with one support) form a
+    # group; a group cut by a grid line is only factored less, and each member is checked
+    key = np.vstack([np.round(Dn * 1e11), S != 0]).T
+    _, grp = np.unique(key, axis=0, return_inverse=True)
+    found = []
+    for g in range(int(grp.max()) + 1):
+        members = np.flatnonzero(grp.reshape(-1) == g)
+        if members.size >= 3:
+            ok = np.max(np.abs(Dn[:, members] - Dn[:, members[:1]]), axis=0) <= 1e-13
+            if np.count_nonzero(ok) >= 3:
+                found.append(cand[members[ok]])
     if not found:
         return None
     Ar, U, V = A.copy(), np.zeros((n, len(found))), np.zeros((len(found), n))
