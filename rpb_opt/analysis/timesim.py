@@ -248,7 +248,18 @@ def _step_lines(plans, n: int, m: int, p: int, W: int, store: list[str]) -> list
             body.append(f"        {dst}[{g}] = {' + '.join(terms) if terms else '(vw){0}'};")
         if dst == "yn":
             body += store
-    return [*body, f"        memcpy(x, xn, sizeof(double) * {n});", "    }"]
+    return [*body, *_store_lines("x", "xn", n, W), "    }"]
+
+
+def _store_lines(dst: str, src: str, count: int, W: int) -> list[str]:
+    """``count`` doubles of the vectors ``src`` to ``dst``: whole vectors as vector stores
+    (a memcpy of this size is a call to the C library each step, whose narrower stores the
+    next step's vector loads of the state cannot be forwarded from), the rest by memcpy."""
+    lines = [f"        *(vwu *)({dst} + {g * W}) = {src}[{g}];" for g in range(count // W)]
+    if count % W:
+        g = count // W
+        lines.append(f"        memcpy({dst} + {g * W}, &{src}[{g}], sizeof(double) * {count % W});")
+    return lines
 
 
 def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
@@ -269,11 +280,11 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
         f"    memcpy(x, x0, sizeof(double) * {n});",
     ]
     args = "(long N, const double *Ap, const double *Bp, const double *Cp, const double *Dp,"
-    plain = [f"        memcpy(Y + t * {p}, yn, sizeof(double) * {p});"]
+    plain = _store_lines(f"Y + t * {p}", "yn", p, W)
     # the outputs of 8 samples (8p doubles: whole cache lines of a 64-byte aligned Y) are
     # gathered in L1 and streamed out past the caches, one aligned vector at a time
     stream = [
-        f"        memcpy(stage + (t & 7) * {p}, yn, sizeof(double) * {p});",
+        *_store_lines(f"stage + (t & 7) * {p}", "yn", p, W),
         "        if ((t & 7) == 7)",
         f"            for (int i = 0; i < {8 * p}; i += SV)",
         f"                STREAM(Y + (t - 7) * {p} + i, stage + i);",
