@@ -321,10 +321,12 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
     """Covers of the patterns and the compiled kernel. Of the states as given or with
     the coupled ones last (:func:`_order`), vectors of 4 or (where ``wide``: AVX-512) 8
     doubles, with or without diagonals, the cover with the fewest vectors, counting a
-    vector of 8 and a cover with diagonals (a read of the state across two of the previous
-    step's stores, which stalls each step) as 1.25: the RPB loop takes coupled-last, 8,
-    diagonals (340 vectors; 610 before). Systems of up to ``_SMALL`` states (the rig's
-    loops) take columns of 4 only: on them 8-wide vectors and diagonals measured slower.
+    cover with diagonals (a read of the state across two of the previous step's stores,
+    which stalls each step) as 1.25 and a vector of 8 as 1.5 (two 8-wide loads a cycle
+    against three 4-wide): the lumped and factored RPB loop takes coupled-last, 4,
+    diagonals (257 vectors; 191 of 8 measured 10 % slower). Systems of up to ``_SMALL``
+    states (the rig's loops) take columns of 4 only: on them 8-wide vectors and diagonals
+    measured slower.
     ``packed`` holds the patterns of A, B, C, D and, for ``k`` factored signals, of U
     (n, k) and V (k, n) (:func:`_factor_columns`); U is covered by columns."""
     flat = np.frombuffer(packed, dtype=bool)
@@ -343,7 +345,7 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
                 plans = (_cover(oA, W, d), _cover(oB, W, False), _cover(oC, W, d),
                          _cover(mD, W, False), _cover(oU, W, False), iV)  # fmt: skip
                 vectors = sum(len(x) for x in plans[:5])
-                cost = vectors * (1.25 if W == 8 else 1.0) * (1.25 if d else 1.0)
+                cost = vectors * (1.5 if W == 8 else 1.0) * (1.25 if d else 1.0)
                 if best is None or cost < best[0]:
                     best = (cost, order, W, plans)
     _, order, W, plans = best
