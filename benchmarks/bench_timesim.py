@@ -1,16 +1,17 @@
 """Time simulation: the compiled state recursion and the block recursion against
-scipy.signal.dlsim on the same system and input, in the same run, on one core.
+scipy.signal.dlsim on the same system and input, in the same run.
 
     python benchmarks/bench_timesim.py [DURATION_S]
 
 Systems: the sampled DSS loop of the rig (case 1, excitation filter in series, sensor
 noise), the sampled RTRI hybrid loop of the rig (case 2) and the DSS-controlled RPB at
-50 km/h with its roller excitation. Each figure is the best of a few repeats, as wall time
-and as CPU seconds of this process, each with its ratio to dlsim's in the same unit. The
-compiled kernel runs alone ("1 thread") and with a second thread faulting the output's
-pages in ("2 threads"); CPU seconds add both threads' time, so for it only the wall time
-says how long the caller waits (and needs a second core free: print ``uptime`` beside it).
-BLAS is held to one thread, so dlsim and the block recursion use one core.
+50 km/h with its roller excitation. Each figure is the best of a few repeats (dlsim's of
+3), as wall time and as CPU seconds of this process, each with its ratio to dlsim's in the
+same unit. The compiled kernel runs alone ("1 thread") and with a second thread faulting
+the output's pages in ("2 threads"); CPU seconds add both threads' time, so for it only the
+wall time says how long the caller waits (and it needs a second core free: the load
+average is printed). BLAS is held to one thread, so dlsim and the block recursion use one
+core.
 """
 
 from __future__ import annotations
@@ -110,7 +111,10 @@ def bench_one(name: str, sys_, u: np.ndarray) -> None:
     for threads in (1, 2):  # build the kernels once (cached on disk)
         simulate_discrete(A, B, C, D, u[:10], threads=threads)
     _outputs_pattern(A, B, C, D, u[:10], x0)
-    w_ref, c_ref, y_ref = _timed(lambda: scipy.signal.dlsim((A, B, C, D, sys_.dt), u)[1])
+    w_ref, c_ref = np.inf, np.inf
+    for _ in range(3):  # dlsim's own time varies by 1.5x between runs: its best, as for the rest
+        w, c, y_ref = _timed(lambda: scipy.signal.dlsim((A, B, C, D, sys_.dt), u)[1])
+        w_ref, c_ref = min(w_ref, w), min(c_ref, c)
     scale = np.abs(y_ref).max(axis=0)
     scale[scale == 0] = 1.0
     Aq = _quotient(A, B, C, x0)[0]
