@@ -110,29 +110,6 @@ typedef double vwu __attribute__((vector_size(8 * W), aligned(8)));
 #define LD(p) (*(const vwu *)(p))
 """
 
-_PIPED_HEAD = r"""
-/* rpb_simulate_piped: the upstream states and their factored signals s[t] are computed by
-   a second thread into S, published every PIPE_T samples (release: the values before the
-   count); the caller's thread reads the count (acquire) before the signals of a sample and
-   spins, then yields, when it is ahead. */
-#include <sched.h>
-#include <stdatomic.h>
-#define PIPE_T 1024
-#if defined(__x86_64__) || defined(__i386__)
-#define PAUSE() __builtin_ia32_pause()
-#else
-#define PAUSE() ((void)0)
-#endif
-#define RELAX(k) do { if (++(k) < 2048) PAUSE(); else { sched_yield(); (k) = 0; } } while (0)
-struct pipe {
-    _Alignas(64) atomic_long made; /* the signals of samples 0 .. made-1 are in S */
-    _Alignas(64) long N;
-    const double *Ap, *Bp, *Vp, *u, *x0;
-    double *S, *Y;
-    struct span y; /* the output's whole pages */
-};
-"""
-
 _THREADED_HEAD = r"""
 /* rpb_simulate_populated: the same recursion while a second thread faults the pages of Y
    in (MADV_POPULATE_WRITE: writable, zeroed by the kernel, contents of pages already
@@ -228,15 +205,12 @@ def _cover(mask: np.ndarray, W: int, diagonals: bool) -> list[tuple[int, int, in
 
 
 def _emit_sum(
-    items, name: str, vec: str, acc: dict[int, str] | None = None, only=None
+    items, name: str, vec: str, acc: dict[int, str] | None = None
 ) -> tuple[list[str], dict[int, str]]:
     """C statements accumulating ``name`` (the vectors) times ``vec`` per row group, into
-    the accumulators ``acc`` (row group -> C name) where given, for the row groups in
-    ``only`` (default all)."""
+    the accumulators ``acc`` (row group -> C name) where given."""
     lines, acc = [], {} if acc is None else acc
     for k, (g, kind, j, _) in enumerate(items):
-        if only is not None and g not in only:
-            continue
         term = f"{name}[{k}] * {vec}[{j}]" if kind == 0 else f"{name}[{k}] * LD({vec} + ({j}))"
         if g in acc:
             lines.append(f"        {acc[g]} += {term};")
@@ -246,76 +220,49 @@ def _emit_sum(
     return lines, acc
 
 
-def _step_lines(
-    plans,
-    n: int,
-    m: int,
-    p: int,
-    W: int,
-    store: list[str] | None,
-    xgroups=None,
-    signals: str = "local",
-    loop: str = "    for (long t = 0; t < N; ++t) {",
-    pre: tuple[str, ...] = (),
-) -> list[str]:
-    """The loop over the samples: y[t] (the vectors ``yn``, written by ``store``; none where
-    ``store`` is None), then x[t+1] into ``x`` for the row groups ``xgroups`` (default all);
-    with factored columns (:func:`_factor_columns`) their signals s = V x first ("local":
-    in the loop; "write": into the buffer S; "read": taken from it), and U s added to A x
-    after its other columns."""
+def _step_lines(plans, n: int, m: int, p: int, W: int, store: list[str]) -> list[str]:
+    """The loop over the samples: y[t] (the vectors ``yn``, written by ``store``), then
+    x[t+1] into ``x``; with factored columns (:func:`_factor_columns`) their signals
+    s = V x first, and U s added to A x after its other columns."""
     iA, iB, iC, iD, iU, iV = plans
     gx, gy = -(-n // W), -(-p // W)
-    xgroups = range(gx) if xgroups is None else xgroups
     body = [
-        loop,
-        *pre,
+        "    for (long t = 0; t < N; ++t) {",
         f"        const double *restrict ut = u + t * {m};",
-        f"        vw xn[{gx}]{f', yn[{gy}]' if store is not None else ''};",
+        f"        vw xn[{gx}], yn[{gy}];",
     ]
     if iV:
-        r = max(i for i, _ in iV) + 1
-        if signals == "local":
-            body.append(f"        double s[{r}];")
-        else:
-            body.append(f"        {'const ' if signals == 'read' else ''}double *s = S + t * {r};")
-        if signals != "read":
-            seen = set()
-            for q, (i, j) in enumerate(iV):
-                body.append(f"        s[{i}] {'+=' if i in seen else '='} V[{q}] * x[{j}];")
-                seen.add(i)
-    products = [(iA, iB, "xn", xgroups)]
-    if store is not None:
-        products.insert(0, (iC, iD, "yn", range(gy)))
-    for prod, feed, dst, groups in products:
-        only = set(groups)
-        l1, a1 = _emit_sum(prod, "C" if dst == "yn" else "A", "x", only=only)
+        body.append(f"        double s[{max(i for i, _ in iV) + 1}];")
+        seen = set()
+        for q, (i, j) in enumerate(iV):
+            body.append(f"        s[{i}] {'+=' if i in seen else '='} V[{q}] * x[{j}];")
+            seen.add(i)
+    for prod, feed, dst, groups in ((iC, iD, "yn", gy), (iA, iB, "xn", gx)):
+        l1, a1 = _emit_sum(prod, "C" if dst == "yn" else "A", "x")
         if dst == "xn" and iU:
-            l1 += _emit_sum(iU, "U", "s", a1, only)[0]
-        l2, a2 = _emit_sum(feed, "D" if dst == "yn" else "B", "ut", only=only)
+            l1 += _emit_sum(iU, "U", "s", a1)[0]
+        l2, a2 = _emit_sum(feed, "D" if dst == "yn" else "B", "ut")
         body += l1 + l2
-        for g in groups:
+        for g in range(groups):
             terms = [a[g] for a in (a1, a2) if g in a]  # (C x) + (D u), (A x) + (B u): dlsim's sums
             body.append(f"        {dst}[{g}] = {' + '.join(terms) if terms else '(vw){0}'};")
         if dst == "yn":
             body += store
-    lo, hi = xgroups[0] * W, min(n, (xgroups[-1] + 1) * W)
-    return [*body, *_store_lines("x", "xn", n, W, lo, hi), "    }"]
+    return [*body, *_store_lines("x", "xn", n, W), "    }"]
 
 
-def _store_lines(dst: str, src: str, count: int, W: int, lo: int = 0, hi=None) -> list[str]:
-    """Doubles ``lo`` to ``hi`` (default ``count``; ``lo`` a multiple of W) of the vectors
-    ``src`` to ``dst``: whole vectors as vector stores (a memcpy of this size is a call to
-    the C library each step, whose narrower stores the next step's vector loads of the
-    state cannot be forwarded from), the rest by memcpy."""
-    hi = count if hi is None else hi
-    lines = [f"        *(vwu *)({dst} + {g * W}) = {src}[{g}];" for g in range(lo // W, hi // W)]
-    if hi % W:
-        g = hi // W
-        lines.append(f"        memcpy({dst} + {g * W}, &{src}[{g}], sizeof(double) * {hi % W});")
+def _store_lines(dst: str, src: str, count: int, W: int) -> list[str]:
+    """``count`` doubles of the vectors ``src`` to ``dst``: whole vectors as vector stores
+    (a memcpy of this size is a call to the C library each step, whose narrower stores the
+    next step's vector loads of the state cannot be forwarded from), the rest by memcpy."""
+    lines = [f"        *(vwu *)({dst} + {g * W}) = {src}[{g}];" for g in range(count // W)]
+    if count % W:
+        g = count // W
+        lines.append(f"        memcpy({dst} + {g * W}, &{src}[{g}], sizeof(double) * {count % W});")
     return lines
 
 
-def _kernel_source(plans, n: int, m: int, p: int, W: int, g1: int | None = None) -> str:
+def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
     gx = -(-n // W)
     ka, kb, kc, kd, ku, kv = (max(len(x), 1) for x in plans)
     head = [
@@ -366,107 +313,7 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int, g1: int | None = None)
         "}",
         "",
     ]
-    if g1 is not None:
-        body += _piped_source(plans, n, m, p, W, g1, head, args, stream)
     return "\n".join(body)
-
-
-def _pipe_split(plans, n: int, p: int, W: int) -> int | None:
-    """The largest number g1 of leading row groups of the state that form an upstream part:
-    their rows read only their own states, the other rows and the outputs read none of
-    them except through the factored signals, which read only them (the RPB loop's roller
-    excitation: 36 states, 9 groups of 4, feeding the plant through 4 signals). None where
-    there is none."""
-    iA, iB, iC, iD, iU, iV = plans
-    if not iV:
-        return None
-    gx = -(-n // W)
-
-    def cols(items, groups):
-        return [c for g, _, _, cc in items if g in groups for c in cc if c >= 0]
-
-    for g1 in range(gx - 1, 0, -1):
-        n1, up, down = g1 * W, set(range(g1)), set(range(g1, gx))
-        if (
-            all(c < n1 for c in cols(iA, up))
-            and all(c >= n1 for c in cols(iA, down))
-            and all(c >= n1 for c in cols(iC, set(range(-(-p // W)))))
-            and all(g in down for g, _, _, _ in iU)
-            and all(j < n1 for _, j in iV)
-        ):
-            return g1
-    return None
-
-
-def _piped_source(plans, n, m, p, W, g1, head, args, stream) -> list[str]:
-    """``rpb_simulate_piped``: the upstream part (:func:`_pipe_split`) and its signals in a
-    second thread, which also faults the output's pages in, the rest and the outputs in
-    the caller's; the same sums as ``rpb_simulate``."""
-    n1, gx = g1 * W, -(-n // W)
-    ka, kb, _, _, _, kv = (max(len(x), 1) for x in plans)
-    up = _step_lines(
-        plans, n, m, p, W, None, range(g1), "write", "        for (long t = c; t < e; ++t) {"
-    )
-    wait = (
-        "        if (t >= made) {  /* wait for the signals of sample t */",
-        "            int k = 0;",
-        "            while ((made = atomic_load_explicit(&q.made, memory_order_acquire)) <= t)",
-        "                RELAX(k);",
-        "        }",
-    )
-    down = _step_lines(plans, n, m, p, W, stream, range(g1, gx), "read", pre=wait)
-    return [
-        _PIPED_HEAD,
-        "static void *upstream(void *arg)",
-        "{",
-        "    struct pipe *q = arg;",
-        "    const long N = q->N;",
-        "    const double *restrict u = q->u;",
-        "    double *restrict S = q->S;",
-        f"    vw A[{ka}], B[{kb}];",
-        f"    double V[{kv}];",
-        "    memcpy(A, q->Ap, sizeof A); memcpy(B, q->Bp, sizeof B); memcpy(V, q->Vp, sizeof V);",
-        f"    double xb[{(gx + 2) * W}];",
-        f"    double *x = xb + {W};",
-        "    memset(xb, 0, sizeof xb);",
-        f"    memcpy(x, q->x0, sizeof(double) * {n1});",
-        "    uintptr_t a = q->y.lo;",
-        "    for (long c = 0; c < N; c += PIPE_T) {",
-        "        const long e = N - c > PIPE_T ? c + PIPE_T : N;",
-        *["    " + line for line in up],
-        "        atomic_store_explicit(&q->made, e, memory_order_release);",
-        "        /* the output pages of the samples made so far and CHUNK more */",
-        f"        const uintptr_t want = (uintptr_t)(q->Y + e * {p}) + CHUNK;",
-        "        while (a < q->y.hi && a < want) {",
-        "            uintptr_t b = q->y.hi - a > CHUNK ? a + CHUNK : q->y.hi;",
-        "            a = madvise((void *)a, b - a, MADV_POPULATE_WRITE) == 0 ? b : q->y.hi;",
-        "        }",
-        "    }",
-        "    return 0;",
-        "}",
-        "int rpb_simulate_piped" + args,
-        head[0],
-        "    double *restrict Y, double *S)",
-        *head[2:],
-        "    struct pipe q = {.N = N, .Ap = Ap, .Bp = Bp, .Vp = Vp, .u = u, .x0 = x0, .S = S,",
-        "                     .Y = Y, .y = {((uintptr_t)Y + PAGE - 1) & ~(uintptr_t)(PAGE - 1),",
-        f"                     (uintptr_t)(Y + N * {p}) & ~(uintptr_t)(PAGE - 1)}}}};",
-        "    atomic_init(&q.made, 0);",
-        "    pthread_t th;",
-        "    int started = pthread_create(&th, 0, upstream, &q) == 0;",
-        "    if (!started)",
-        "        upstream(&q);  /* no thread: the signals (and the pages) first, then the rest */",
-        f"    double stage[{8 * p}] __attribute__((aligned(64)));",
-        "    long made = 0;",
-        *down,
-        "    FENCE();",
-        "    for (long t = N & ~7L; t < N; ++t)  /* the last N mod 8 samples */",
-        f"        memcpy(Y + t * {p}, stage + (t & 7) * {p}, sizeof(double) * {p});",
-        "    if (started && pthread_join(th, 0) != 0) return -1;",
-        "    return started;",
-        "}",
-        "",
-    ]
 
 
 @cache
@@ -502,8 +349,7 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
                 if best is None or cost < best[0]:
                     best = (cost, order, W, plans)
     _, order, W, plans = best
-    g1 = _pipe_split(plans, n, p, W) if n > _SMALL else None
-    src = _kernel_source(plans, n, m, p, W, g1)
+    src = _kernel_source(plans, n, m, p, W)
     lib = build_library(f"timesim-{n}-{m}-{p}", src, [], _CFLAGS_KERNEL)
     if lib is None:
         return None
@@ -514,11 +360,6 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
     populated = lib.rpb_simulate_populated
     populated.argtypes = fn.argtypes
     populated.restype = ctypes.c_int
-    piped = None
-    if g1 is not None:
-        piped = lib.rpb_simulate_piped
-        piped.argtypes = [*fn.argtypes, dbl]
-        piped.restype = ctypes.c_int
     gathers = []
     for plan, rows in zip(plans[:5], (n, n, p, p, n), strict=True):
         r = np.array([[g * W + i for i in range(W)] for g, _, _, _ in plan], dtype=int)
@@ -526,7 +367,7 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
         keep = (c >= 0) & (r < rows)
         gathers.append((np.where(keep, r, 0), np.where(keep, c, 0), keep))
     iV = np.array(plans[5], dtype=int).reshape(-1, 2)
-    return fn, populated, piped, order, gathers, iV
+    return fn, populated, order, gathers, iV
 
 
 def _vectors(M: np.ndarray, gather) -> np.ndarray:
@@ -593,29 +434,20 @@ def _aligned_empty(N: int, p: int) -> np.ndarray:
     return buf[off : off + N * p].reshape(N, p)
 
 
-def _kernel_for(A, B, C, D, factor: bool = True):
-    """The plan of :func:`_kernel_plan` for these matrices (with the factored columns of
-    :func:`_factor_columns` where ``factor``) and the factors (A without them, U, V); the
-    plan is None without a compiler."""
+def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True):
+    """The kernel generated for the nonzero pattern of these matrices (with the factored
+    columns of :func:`_factor_columns` where ``factor``), or None. With ``threads=2`` the
+    output's pages are faulted in by a second thread while the recursion runs
+    (``rpb_simulate_populated``); the same sums in the same order, so the same outputs to
+    the bit."""
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     fac = _factor_columns(A, 8 if _avx512() else 4) if factor else None
     Ar, U, V = (A, np.zeros((n, 0)), np.zeros((0, n))) if fac is None else fac
     masks = np.concatenate([(M != 0).ravel() for M in (Ar, B, C, D, U, V)]).tobytes()
-    return _kernel_plan(n, m, p, masks, _avx512(), U.shape[1]), Ar, U, V
-
-
-def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True, pipe: bool = True):
-    """The outputs by the kernel generated for the nonzero pattern of these matrices (with
-    the factored columns where ``factor``), or None without a compiler. With ``threads=2``
-    a second thread runs beside the recursion: where the system has an upstream part
-    (:func:`_pipe_split`) and ``pipe``, that part and the output's page faults
-    (``rpb_simulate_piped``), else the page faults alone (``rpb_simulate_populated``). The
-    same sums in the same order in every case, so the same outputs to the bit."""
-    plan, Ar, U, V = _kernel_for(A, B, C, D, factor)
+    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1])
     if plan is None:
         return None
-    p = C.shape[0]
-    fn, populated, piped, o, gathers, iV = plan
+    fn, populated, o, gathers, iV = plan
     mats = (Ar[np.ix_(o, o)], B[o], C[:, o], D, U[o])
     vecs = [_vectors(M, g) for M, g in zip(mats, gathers, strict=True)]
     vs = V[:, o][iV[:, 0], iV[:, 1]] if iV.size else np.zeros(1)
@@ -625,12 +457,8 @@ def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True, p
         fn(u.shape[0], *vecs, *args, Y)
         return Y
     Y = _aligned_empty(u.shape[0], p)
-    if piped is not None and pipe:
-        done = piped(u.shape[0], *vecs, *args, Y, np.empty(u.shape[0] * U.shape[1]))
-    else:
-        done = populated(u.shape[0], *vecs, *args, Y)
-    if done < 0:
-        raise RuntimeError("the second thread of the time simulation could not be joined")
+    if populated(u.shape[0], *vecs, *args, Y) < 0:
+        raise RuntimeError("the page-faulting thread of the time simulation could not be joined")
     return Y
 
 

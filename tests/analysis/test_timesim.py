@@ -325,14 +325,12 @@ def test_threaded_outputs_are_aligned_for_streaming_stores():
 def test_proportional_columns_of_the_dense_rows_are_factored():
     """A filter driving dense rows through one input direction (columns u v_j, rank 1, as
     the roller excitation drives the RPB plant): the group is found, U V equals the block to
-    rounding, the simulation equals dlsim's with one thread and, to the bit, with the
-    filter and its signal in the second thread (records shorter and longer than the
-    samples published at a time); a column moved off the direction by 1e-9 stays out of the
-    group."""
-    from rpb_opt.analysis.timesim import _factor_columns, _kernel_for
+    rounding, the simulation equals dlsim's with and without the factoring; a column moved
+    off the direction by 1e-9 stays out of the group, as do the sparse rows' entries."""
+    from rpb_opt.analysis.timesim import _factor_columns
 
     rng = np.random.default_rng(17)
-    nf, nd, m, p = 16, 20, 2, 5  # the filter: whole vectors of 4 or 8 states
+    nf, nd, m, p = 12, 20, 2, 5
     n = nf + nd + 8
     A = np.zeros((n, n))
     A[:nf, :nf] = np.diag(np.full(nf, 0.6)) + np.diag(np.full(nf - 1, 0.2), -1)  # the filter
@@ -347,7 +345,6 @@ def test_proportional_columns_of_the_dense_rows_are_factored():
     B[0, 0] = 1.0
     B[nf:, 1] = rng.standard_normal(nd + 8) * 0.1
     C = rng.standard_normal((p, n)) * (rng.random((p, n)) < 0.3)
-    C[:, :nf] = 0.0  # outputs of the driven part only
     D = np.zeros((p, m))
     Ar, U, V = _factor_columns(A, 8)
     dense = np.flatnonzero(np.count_nonzero(A, axis=1) > n // 4)
@@ -355,17 +352,7 @@ def test_proportional_columns_of_the_dense_rows_are_factored():
     assert set(np.flatnonzero(U[:, 0])) <= set(dense)
     np.testing.assert_allclose(Ar + U @ V, A, rtol=0, atol=1e-15 * np.abs(A).max())
     sys = StateSpace(A, B, C, D, ("a", "b"), tuple("vwxyz"), 0.01)
-    x0 = rng.standard_normal(n)
-    for N in (1, 1023, 1025, 5000):  # about the 1,024 samples the upstream thread publishes
-        _check(sys, rng.standard_normal((N, m)), x0=x0, tol=1e-12)
-    # the filter is an upstream part: its states and signal in the second thread
-    assert _kernel_for(A, B, C, D)[0][2] is not None
-    assert _kernel_for(A, B, C, D, factor=False)[0][2] is None
-    C2 = C.copy()
-    C2[0, 3] = 1.0  # an output of a filter state: no upstream part, the page faults only
-    assert _kernel_for(A, B, C2, D)[0][2] is None
-    sys2 = StateSpace(A, B, C2, D, ("a", "b"), tuple("vwxyz"), 0.01)
-    _check(sys2, rng.standard_normal((3000, m)), x0=x0, tol=1e-12)
+    _check(sys, rng.standard_normal((5000, m)), x0=rng.standard_normal(n), tol=1e-12)
     A2 = A.copy()
     A2[nf + 3, 4] *= 1 + 1e-9
     Ar2, U2, V2 = _factor_columns(A2, 8)
@@ -375,9 +362,8 @@ def test_proportional_columns_of_the_dense_rows_are_factored():
 
 def test_the_rpb_loops_excitation_columns_are_factored(root):
     """The lumped RPB loop: the roller excitation's couplings into the plant's dense rows
-    are four groups of proportional columns (one per excitation component, 34 columns), and
-    the excitation an upstream part for the second thread."""
-    from rpb_opt.analysis.timesim import _factor_columns, _kernel_for, _quotient
+    are four groups of proportional columns (one per excitation component, 34 columns)."""
+    from rpb_opt.analysis.timesim import _factor_columns, _quotient
 
     cfg = load_rpb_config(root / "configs/rpb/rpb_50kmh.yaml")
     setup = rpb_setup(cfg)
@@ -389,7 +375,3 @@ def test_the_rpb_loops_excitation_columns_are_factored(root):
     Ar, U, Vf = _factor_columns(Aq, 8)
     assert U.shape[1] == 4 and np.count_nonzero(Vf) == 34
     assert np.abs(Ar + U @ Vf - Aq).max() <= 1e-15 * np.abs(Aq).max()
-    # the excitation (36 lumped states) is the upstream part the second thread runs
-    B, C, D = _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[1:3] + (aug.D,)
-    plan = _kernel_for(Aq, B, C, D)[0]
-    assert plan[2] is not None
