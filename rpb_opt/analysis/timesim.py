@@ -18,6 +18,12 @@ Two methods (``docs/performance.md`` has the measurements):
   which would lose accuracy on these ill-conditioned loops).
 
 ``"auto"`` uses ``"c"`` where a compiler is found (up to 160 states), else ``"blocks"``.
+
+Before the kernel is generated, states that stay equal are simulated once (exact lumping)
+and groups of proportional columns of the dense rows are added through one signal each
+(factoring, to rounding). With ``threads=2`` (the default for large systems and outputs on
+two or more CPUs) a second thread faults the output's pages in while the recursion runs,
+and the outputs are streamed out with non-temporal stores: the same outputs to the bit.
 """
 
 from __future__ import annotations
