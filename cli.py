@@ -45,14 +45,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def report(message: str, code: int, json_out: bool = False) -> int:
-    """Print an error: one line on stderr; with ``json_out`` also a JSON object on stdout."""
+def report(message: str, code: int, json_out: bool = False, result: dict | None = None) -> int:
+    """Print an error: one line on stderr; with ``json_out`` also a JSON object on stdout
+    (``result``, what the command computed before it failed, with ``error`` and
+    ``exit_code`` added)."""
     line = " ".join(str(message).split())
     if not line.startswith("rpb-opt"):
         line = f"rpb-opt: {line}"
     print(line, file=sys.stderr)
     if json_out:
-        print(json.dumps({"error": line, "exit_code": code}))
+        from rpb_opt.serialise import to_jsonable
+
+        obj = {**to_jsonable(result or {}), "error": line, "exit_code": code}
+        print(json.dumps(obj, indent=2 if result else None))
     return code
 
 
@@ -97,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
     except RpbError as exc:
-        return report(str(exc), getattr(exc, "exit_code", 2), json_out)
+        return report(str(exc), getattr(exc, "exit_code", 2), json_out, exc.result)
     except KeyboardInterrupt:
         store = _resumable(args)
         if store is not None:

@@ -11,9 +11,14 @@ from pathlib import Path
 
 
 class RpbError(Exception):
-    """Base class of every user-facing error of rpb-opt."""
+    """Base class of every user-facing error of rpb-opt.
+
+    ``result`` is what the command computed before it failed (e.g. a verification report):
+    with ``--json`` it is printed with the error, in the one JSON object of the command.
+    """
 
     exit_code = 2
+    result: dict | None = None
 
 
 class ConfigError(RpbError):

@@ -31,7 +31,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     rep = verify_package(args.file, compile_c=not args.no_compile, c_dir=args.c_dir,
                          bogie=args.bogie)  # fmt: skip
-    if args.json:
+    if args.json and rep["ok"]:
         print_json(rep)
     elif rep["ok"]:
         print(f"{args.file}: ok (" + ", ".join(c["name"] for c in rep["checks"]) + ")")
@@ -46,6 +46,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
             and failed[0]["detail"].startswith("FAILS")
             and "differs from the stored" not in failed[0]["detail"]
         )
-        err = UncertifiedError if unstable else ExportError
-        raise err(f"{args.file} failed verification: " + "; ".join(bad))
+        err = (UncertifiedError if unstable else ExportError)(
+            f"{args.file} failed verification: " + "; ".join(bad)
+        )
+        err.result = rep  # with --json: the report and the error in one object
+        raise err
     return 0

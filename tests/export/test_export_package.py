@@ -199,6 +199,14 @@ def test_tampering_is_detected(exported, tmp_path, capsys):
     assert main(["export", "verify", str(f)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "controller.k_e" in err
+    # with --json: one JSON object, the verification report with the error and exit code
+    assert main(["export", "verify", str(f), "--json"]) == 2
+    out = capsys.readouterr()
+    rep = json.loads(out.out)  # fails on a second object after the first
+    assert rep["ok"] is False and rep["exit_code"] == 2 and rep["error"] == out.err.strip()
+    failed = [c["name"] for c in rep["checks"] if not c["ok"]]
+    assert failed[0] == "controller" and all(f"{c} (" in rep["error"] for c in failed)
+    assert "controller.k_e" in [c for c in rep["checks"] if not c["ok"]][0]["detail"]
     # a changed metric without a new checksum
     pkg = json.loads((exported / "pkg.json").read_text())
     pkg["expected_metrics"]["e_rms"][0] *= 0.5
