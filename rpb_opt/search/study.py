@@ -398,17 +398,21 @@ class _RichProgress:
             TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn(),
             console=Console(stderr=True), transient=False,
         )  # fmt: skip
-        self.progress.__enter__()
         self.task = None
         self.t0 = time.perf_counter()
         self.n = 0
         return self
 
     def __exit__(self, *exc):
-        self.progress.__exit__(*exc)
+        # shown from its first phase on: a run that fails before any (a corrupted store
+        # met by resume) prints its one error line without an empty bar line before it
+        if self.task is not None:
+            self.progress.__exit__(*exc)
 
     def hooks(self) -> ProgressHooks:
         def start(phase: str, total: int, done: int) -> None:
+            if self.task is None:
+                self.progress.start()
             self.task = self.progress.add_task(phase, total=total or None, completed=done, rate="")
             self.t0, self.n = time.perf_counter(), 0
 

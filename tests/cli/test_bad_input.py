@@ -383,3 +383,11 @@ def test_interrupted_study_run_exits_3_and_names_resume(tmp_path):
     assert lines[0].startswith("rpb-opt: estimated run time about"), err
     lines = lines[1:]
     assert len(lines) == 1 and f"rpb-opt study resume {store}" in lines[0], err
+
+
+def test_resume_of_a_corrupted_store_prints_only_its_line(files, capsys):
+    """Without --json the progress bar is on; a run refused before its first phase prints
+    no empty bar line before its error."""
+    assert main(["study", "resume", str(files["bad_params"])]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("rpb-opt: ") and "trial 0 params" in err, err
