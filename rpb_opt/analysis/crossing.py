@@ -68,9 +68,11 @@ def newton_crossing(
     tol: float,
     relevant: Callable[[np.ndarray], np.ndarray] | None = None,
     max_iter: int = 12,
+    eigenvalues: Callable[[float], np.ndarray] | None = None,
 ) -> Crossing | None:
     """Crossing speed in ``bracket`` (m/s) with ``g`` given at its ends; ``relevant`` maps
-    eigenvalues to the mask of those that count (default: all)."""
+    eigenvalues to the mask of those that count (default: all); ``eigenvalues(V)`` gives
+    those of ``A(V)`` (default: ``numpy.linalg.eigvals``)."""
     a, b = float(bracket[0]), float(bracket[1])
     ga, gb = float(g_bracket[0]), float(g_bracket[1])
     if not (a < b and ga <= 0.0 < gb):
@@ -80,7 +82,7 @@ def newton_crossing(
     ones = np.ones(n, dtype=complex)
     for it in range(1, max_iter + 1):
         A = A0 + A1 / v
-        eigs = np.linalg.eigvals(A)
+        eigs = np.linalg.eigvals(A) if eigenvalues is None else eigenvalues(v)
         if relevant is not None:
             eigs = eigs[relevant(eigs)]
         lam = complex(eigs[int(np.argmax(eigs.real))])
@@ -298,10 +300,13 @@ def newton_crossings(
     tol: float,
     relevant: Callable[[np.ndarray], np.ndarray] | None = None,
     max_iter: int = 12,
+    eigenvalues: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> list[Crossing | None]:
     """:func:`newton_crossing` for a stack of systems ``A0[i] + A1[i]/V`` with brackets
     ``brackets[i]``: the same iteration, each step one batched eigenvalue call and one
-    batched pair of complex solves over the systems not yet converged."""
+    batched pair of complex solves over the systems not yet converged.
+    ``eigenvalues(i, V)`` gives those of the systems ``i`` at the speeds ``V`` (default:
+    ``numpy.linalg.eigvals``)."""
     A0, A1 = np.asarray(A0, dtype=float), np.asarray(A1, dtype=float)
     a, b = (np.array(x, dtype=float) for x in np.asarray(brackets, dtype=float).reshape(-1, 2).T)
     ga, gb = (
@@ -318,7 +323,7 @@ def newton_crossings(
             break
         vk = v[active]
         A = A0[active] + A1[active] / vk[:, None, None]
-        eigs = np.linalg.eigvals(A)
+        eigs = np.linalg.eigvals(A) if eigenvalues is None else eigenvalues(active, vk)
         re = eigs.real if relevant is None else np.where(relevant(eigs), eigs.real, -np.inf)
         lam = eigs[np.arange(active.size), np.argmax(re, axis=1)]
         g = lam.real

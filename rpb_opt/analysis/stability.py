@@ -33,6 +33,7 @@ from rpb_opt.analysis.crossing import (
     scan_brackets,
 )
 from rpb_opt.analysis.curving import steady_curving
+from rpb_opt.analysis.eigvals_small import AffineEigenvalues
 from rpb_opt.config.bogie import BogieConfig
 from rpb_opt.errors import AnalysisError
 from rpb_opt.models.bogie import BogieSystem, contact_from_config, system_from_config
@@ -42,6 +43,7 @@ from rpb_opt.models.bogie import BogieSystem, contact_from_config, system_from_c
 _NEUTRAL_REL = 1e-11
 SCAN_STRIDE = 3  # the bracket scan evaluates every third speed first (crossing._strided_scan)
 _REAL_REL = 1e-7  # |Im| below this fraction of |lambda|: a real (non-oscillatory) eigenvalue
+_ZERO = np.zeros(1, dtype=int)
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,13 @@ def spectral_abscissa(system: BogieSystem, speeds: Sequence[float] | np.ndarray)
     if np.any(v <= 0):
         raise AnalysisError("speeds must be > 0 m/s")
     A0, A1 = system.affine_state_matrices()
-    eigs = np.linalg.eigvals(A0[None] + A1[None] / v[:, None, None])
+    return _abscissa(AffineEigenvalues(A0[None], A1[None]), np.zeros(v.size, dtype=int), v)
+
+
+def _abscissa(solver: AffineEigenvalues, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+    """Spectral abscissa of the systems ``design`` of ``solver`` at ``speeds`` (the
+    compiled eigenvalue solver of :mod:`rpb_opt.analysis.eigvals_small`)."""
+    eigs = solver(design, speeds)
     return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
 
 
@@ -222,17 +230,20 @@ def critical_speed(
     a crossing (unstable already at its lower end, or stable up to its upper end).
     """
     A0, A1 = system.affine_state_matrices()
+    solver = AffineEigenvalues(A0[None], A1[None])  # one balancing for every speed
     found: list[Crossing] = []
 
     def newton(bracket, g_bracket):  # Newton on the crossing eigenvalue (crossing.py)
-        c = newton_crossing(A0, A1, bracket, g_bracket, tol, _relevant)
+        c = newton_crossing(
+            A0, A1, bracket, g_bracket, tol, _relevant, eigenvalues=lambda v: solver(_ZERO, [v])[0]
+        )
         if c is None:
             return None
         found.append(c)
         return c.speed, c.evaluations
 
     v_c, (a, b), calls = first_crossing(
-        lambda v: spectral_abscissa(system, v),
+        lambda v: _abscissa(solver, np.zeros(len(v), dtype=int), v),
         speed_range,
         tol=tol,
         bracket_points=bracket_points,
@@ -292,16 +303,24 @@ def critical_speed_batch(
     A0 = np.stack([s.affine_state_matrices()[0] for s in systems])
     A1 = np.stack([s.affine_state_matrices()[1] for s in systems])
 
-    def abscissa(d: np.ndarray, v: np.ndarray) -> np.ndarray:
-        eigs = np.linalg.eigvals(A0[d] + A1[d] / v[:, None, None])
-        return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
-
+    solver = AffineEigenvalues(A0, A1)  # one balancing per design for every speed
     scans = scan_brackets(
-        abscissa, len(systems), speed_range, bracket_points=bracket_points, stride=stride
+        lambda d, v: _abscissa(solver, d, v),
+        len(systems),
+        speed_range,
+        bracket_points=bracket_points,
+        stride=stride,
     )
     idx = [i for i, r in enumerate(scans) if not isinstance(r, SpeedRangeError)]
+    where = np.array(idx, dtype=int)
     found = newton_crossings(
-        A0[idx], A1[idx], [scans[i][0] for i in idx], [scans[i][1] for i in idx], tol, _relevant
+        A0[idx],
+        A1[idx],
+        [scans[i][0] for i in idx],
+        [scans[i][1] for i in idx],
+        tol,
+        _relevant,
+        eigenvalues=lambda j, v: solver(where[j], v),
     )
     res: list[CriticalSpeed | SpeedRangeError] = list(scans)  # type: ignore[arg-type]
     for i, c in zip(idx, found, strict=True):

@@ -1,0 +1,572 @@
+"""Eigenvalues of many small real matrices in one compiled call, and of the affine family
+``A0 + A1/V`` of a speed-dependent state matrix.
+
+The algorithm is LAPACK's for a real matrix without vectors (``dgeev`` with ``dgebal``,
+``dgehd2`` and ``dlahqr``): balancing (permutations that isolate eigenvalues, then
+power-of-2 scalings of rows and columns, with the diagonal left out of the norms as in
+EISPACK ``balanc``), Householder reduction to Hessenberg form, and Francis double-shift QR
+on the active window only, with the deflation criterion of Ahues and Tisseur (LAWN 122),
+exceptional shifts every 10 iterations without deflation, and the 2 x 2 standardisation of
+``dlanv2`` for each converged pair. It is C compiled for the matrix size (a compile-time
+constant: the loops have fixed bounds), kept in the cache of
+:func:`rpb_opt.analysis.timesim.build_library`, and runs the whole batch without Python
+between matrices. A matrix whose QR iteration does not converge within ``30 max(10, n)``
+iterations, or that is not finite, is solved by ``numpy.linalg.eigvals`` (LAPACK
+``dgeev``); so is everything without a C compiler or beyond :data:`MAX_STATES`.
+
+For ``A(V) = A0 + A1/V`` with ``A1`` diagonal (the creep damping of the wheelsets in the
+bogie) the off-diagonal part does not depend on ``V``, so neither do the balancing's
+permutations and scalings: they are computed once per system (:class:`AffineEigenvalues`)
+and applied at every speed, exactly (a permutation and powers of 2), the same numbers as
+balancing each matrix.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+
+import numpy as np
+
+from rpb_opt.analysis.timesim import build_library
+
+__all__ = ["AffineEigenvalues", "eigvals", "compiled_available", "MAX_STATES"]
+
+MAX_STATES = 64  # stack arrays of n^2 doubles per matrix; beyond, numpy
+# without -ffp-contract: no fused multiply-adds, the same numbers with and without -march
+_FLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math-errno"]
+
+_SOURCE = r"""
+#include <math.h>
+#include <string.h>
+#include <float.h>
+
+#define IDX(i, j) ((i) * N + (j))
+#define RADIX 2.0
+#define MAX2(a, b) ((a) > (b) ? (a) : (b))
+#define MIN2(a, b) ((a) < (b) ? (a) : (b))
+
+/* sqrt(a^2 + b^2 + c^2) without overflow or harmful underflow: the plain sum where safe */
+static inline double norm3(double a, double b, double c)
+{
+    double ss = a * a + b * b + c * c;
+    if (ss > 1e-290 && ss < 1e290) return sqrt(ss);
+    double m = MAX2(fabs(a), MAX2(fabs(b), fabs(c)));
+    if (m == 0.0 || !isfinite(m)) return m;
+    a /= m; b /= m; c /= m;
+    return m * sqrt(a * a + b * b + c * c);
+}
+
+typedef struct {
+    int lo, hi, nswap;
+    int swap_a[N], swap_b[N];
+    double scale[N];
+} plan_t;
+
+static void swap_full(double *A, int a, int b)
+{
+    for (int r = 0; r < N; r++) {
+        double t = A[IDX(r, a)];
+        A[IDX(r, a)] = A[IDX(r, b)];
+        A[IDX(r, b)] = t;
+    }
+    for (int c = 0; c < N; c++) {
+        double t = A[IDX(a, c)];
+        A[IDX(a, c)] = A[IDX(b, c)];
+        A[IDX(b, c)] = t;
+    }
+}
+
+/* balancing of A (LAPACK dgebal, job 'B', with the diagonal left out of the norms as in
+   EISPACK balanc): the permutations that isolate eigenvalues, then power-of-2 scalings
+   that equalise row and column norms. A is overwritten by the balanced matrix. */
+static int balance_plan(double *A, plan_t *p)
+{
+    int k = 0, l = N - 1, noconv = 1;
+    p->nswap = 0;
+    while (noconv && l > 0) {
+        noconv = 0;
+        for (int i = l; i >= 0; i--) {
+            int can = 1;
+            for (int j = 0; j <= l; j++)
+                if (j != i && A[IDX(i, j)] != 0.0) { can = 0; break; }
+            if (can) {
+                if (i != l) {
+                    swap_full(A, i, l);
+                    p->swap_a[p->nswap] = i;
+                    p->swap_b[p->nswap++] = l;
+                }
+                l--;
+                noconv = 1;
+                break;
+            }
+        }
+    }
+    noconv = 1;
+    while (noconv && k < l) {
+        noconv = 0;
+        for (int j = k; j <= l; j++) {
+            int can = 1;
+            for (int i = k; i <= l; i++)
+                if (i != j && A[IDX(i, j)] != 0.0) { can = 0; break; }
+            if (can) {
+                if (j != k) {
+                    swap_full(A, j, k);
+                    p->swap_a[p->nswap] = j;
+                    p->swap_b[p->nswap++] = k;
+                }
+                k++;
+                noconv = 1;
+                break;
+            }
+        }
+    }
+    p->lo = k; p->hi = l;
+    for (int i = 0; i < N; i++) p->scale[i] = 1.0;
+    const double sfmin1 = DBL_MIN / (DBL_EPSILON * 0.5 * RADIX), sfmax1 = 1.0 / sfmin1;
+    const double sfmin2 = sfmin1 * RADIX, sfmax2 = 1.0 / sfmin2;
+    noconv = k < l;
+    while (noconv) {
+        noconv = 0;
+        for (int i = k; i <= l; i++) {
+            double c = 0.0, r = 0.0, ca = 0.0, ra = 0.0;
+            for (int j = k; j <= l; j++) {
+                if (j == i) continue;
+                double x = A[IDX(j, i)], y = A[IDX(i, j)];
+                c += x * x; r += y * y;
+                ca = MAX2(ca, fabs(x)); ra = MAX2(ra, fabs(y));
+            }
+            c = sqrt(c); r = sqrt(r);
+            if (c == 0.0 || r == 0.0) continue;
+            if (!isfinite(c + r)) return -1;
+            double g = r / RADIX, f = 1.0, s = c + r;
+            while (c < g && MAX2(f, MAX2(c, ca)) < sfmax2 && MIN2(r, MIN2(g, ra)) > sfmin2) {
+                f *= RADIX; c *= RADIX; ca *= RADIX; r /= RADIX; g /= RADIX; ra /= RADIX;
+            }
+            g = c / RADIX;
+            while (g >= r && MAX2(r, ra) < sfmax2 && MIN2(MIN2(f, c), MIN2(g, ca)) > sfmin2) {
+                f /= RADIX; c /= RADIX; g /= RADIX; ca /= RADIX; r *= RADIX; ra *= RADIX;
+            }
+            if (c + r >= 0.95 * s) continue;
+            if (f < 1.0 && p->scale[i] < 1.0 && f * p->scale[i] <= sfmin1) continue;
+            if (f > 1.0 && p->scale[i] > 1.0 && p->scale[i] >= sfmax1 / f) continue;
+            g = 1.0 / f;
+            p->scale[i] *= f;
+            noconv = 1;
+            for (int j = 0; j < N; j++) A[IDX(i, j)] *= g;
+            for (int j = 0; j < N; j++) A[IDX(j, i)] *= f;
+        }
+    }
+    return 0;
+}
+
+/* the same similarity applied to another matrix with the same off-diagonal part */
+static void balance_apply(double *A, const plan_t *p)
+{
+    for (int s = 0; s < p->nswap; s++) swap_full(A, p->swap_a[s], p->swap_b[s]);
+    for (int i = 0; i < N; i++) {
+        double g = 1.0 / p->scale[i];
+        for (int j = 0; j < N; j++) A[IDX(i, j)] *= g * p->scale[j];
+    }
+}
+
+static void hessenberg(double *A, int lo, int hi)
+{
+    double v[N], w[N];
+    for (int i = lo; i <= hi - 2; i++) {
+        int m = hi - i; /* length of the reflector */
+        double alpha = A[IDX(i + 1, i)], ss = 0.0, mx = 0.0;
+        for (int j = 1; j < m; j++) {
+            double x = A[IDX(i + 1 + j, i)];
+            ss += x * x;
+            mx = MAX2(mx, fabs(x));
+        }
+        if (mx == 0.0) continue;
+        double xn = (ss > 1e-290 && ss < 1e290) ? sqrt(ss) : 0.0;
+        if (xn == 0.0) { /* rescaled sum where the plain one would under- or overflow */
+            ss = 0.0;
+            for (int j = 1; j < m; j++) { double x = A[IDX(i + 1 + j, i)] / mx; ss += x * x; }
+            xn = mx * sqrt(ss);
+        }
+        double beta = -copysign(norm3(alpha, xn, 0.0), alpha);
+        double tau = (beta - alpha) / beta, sc = 1.0 / (alpha - beta);
+        v[0] = 1.0;
+        for (int j = 1; j < m; j++) {
+            v[j] = A[IDX(i + 1 + j, i)] * sc;
+            A[IDX(i + 1 + j, i)] = 0.0;
+        }
+        A[IDX(i + 1, i)] = beta;
+        /* from the right: rows lo..hi, columns i+1..hi */
+        for (int r = lo; r <= hi; r++) {
+            double s = 0.0;
+            for (int j = 0; j < m; j++) s += A[IDX(r, i + 1 + j)] * v[j];
+            s *= tau;
+            for (int j = 0; j < m; j++) A[IDX(r, i + 1 + j)] -= s * v[j];
+        }
+        /* from the left: rows i+1..hi, columns i+1..hi */
+        for (int c = i + 1; c <= hi; c++) w[c] = 0.0;
+        for (int j = 0; j < m; j++) {
+            double vj = v[j];
+            for (int c = i + 1; c <= hi; c++) w[c] += vj * A[IDX(i + 1 + j, c)];
+        }
+        for (int j = 0; j < m; j++) {
+            double tv = tau * v[j];
+            for (int c = i + 1; c <= hi; c++) A[IDX(i + 1 + j, c)] -= tv * w[c];
+        }
+    }
+}
+
+static void lanv2(double a, double b, double c, double d, double *rt1r, double *rt1i,
+                  double *rt2r, double *rt2i)
+{
+    const double eps = DBL_EPSILON * 0.5;
+    if (c == 0.0) {
+    } else if (b == 0.0) {
+        double t = d; d = a; a = t; b = -c; c = 0.0;
+    } else if (a - d == 0.0 && copysign(1.0, b) != copysign(1.0, c)) {
+    } else {
+        double temp = a - d, p = 0.5 * temp;
+        double bcmax = MAX2(fabs(b), fabs(c));
+        double bcmis = MIN2(fabs(b), fabs(c)) * copysign(1.0, b) * copysign(1.0, c);
+        double scale = MAX2(fabs(p), bcmax);
+        double z = (p / scale) * p + (bcmax / scale) * bcmis;
+        if (z >= 4.0 * eps) {
+            z = p + copysign(sqrt(scale) * sqrt(z), p);
+            a = d + z;
+            d = d - (bcmax / z) * bcmis;
+            b = b - c; c = 0.0;
+        } else {
+            double sigma = b + c, tau = norm3(sigma, temp, 0.0);
+            double cs = sqrt(0.5 * (1.0 + fabs(sigma) / tau));
+            double sn = -(p / (tau * cs)) * copysign(1.0, sigma);
+            double aa = a * cs + b * sn, bb = -a * sn + b * cs;
+            double cc = c * cs + d * sn, dd = -c * sn + d * cs;
+            a = aa * cs + cc * sn; b = bb * cs + dd * sn;
+            c = -aa * sn + cc * cs; d = -bb * sn + dd * cs;
+            temp = 0.5 * (a + d); a = temp; d = temp;
+            if (c != 0.0) {
+                if (b != 0.0) {
+                    if (copysign(1.0, b) == copysign(1.0, c)) {
+                        double sab = sqrt(fabs(b)), sac = sqrt(fabs(c));
+                        p = copysign(sab * sac, c);
+                        a = temp + p; d = temp - p;
+                        b = b - c; c = 0.0;
+                    }
+                } else {
+                    b = -c; c = 0.0;
+                }
+            }
+        }
+    }
+    *rt1r = a; *rt2r = d;
+    if (c == 0.0) { *rt1i = 0.0; *rt2i = 0.0; }
+    else { *rt1i = sqrt(fabs(b)) * sqrt(fabs(c)); *rt2i = -*rt1i; }
+}
+
+/* eigenvalues of the Hessenberg window lo..hi (Francis double shift, eigenvalues only) */
+static int hqr(double *H, int lo, int hi, double *wr, double *wi)
+{
+    const double ulp = DBL_EPSILON, safmin = DBL_MIN;
+    const int nh = hi - lo + 1;
+    const double smlnum = safmin * ((double)nh / ulp);
+    const int itmax = 30 * (nh > 10 ? nh : 10), kexsh = 10;
+    if (lo == hi) { wr[lo] = H[IDX(lo, lo)]; wi[lo] = 0.0; return 0; }
+    for (int j = lo; j <= hi - 3; j++) { H[IDX(j + 2, j)] = 0.0; H[IDX(j + 3, j)] = 0.0; }
+    if (lo <= hi - 2) H[IDX(hi, hi - 2)] = 0.0;
+    int kdefl = 0, i = hi;
+    while (i >= lo) {
+        int l = lo, its, converged = 0;
+        for (its = 0; its <= itmax; its++) {
+            int k;
+            for (k = i; k > l; k--) {
+                double hkk1 = fabs(H[IDX(k, k - 1)]);
+                if (hkk1 <= smlnum) break;
+                double tst = fabs(H[IDX(k - 1, k - 1)]) + fabs(H[IDX(k, k)]);
+                if (tst == 0.0) {
+                    if (k - 2 >= lo) tst += fabs(H[IDX(k - 1, k - 2)]);
+                    if (k + 1 <= hi) tst += fabs(H[IDX(k + 1, k)]);
+                }
+                if (hkk1 <= ulp * tst) {
+                    double hk1k = fabs(H[IDX(k - 1, k)]);
+                    double ab = MAX2(hkk1, hk1k), ba = MIN2(hkk1, hk1k);
+                    double dd = fabs(H[IDX(k - 1, k - 1)] - H[IDX(k, k)]), hkk = fabs(H[IDX(k, k)]);
+                    double aa = MAX2(hkk, dd), bb = MIN2(hkk, dd);
+                    double s = aa + ab;
+                    if (ba * (ab / s) <= MAX2(smlnum, ulp * (bb * (aa / s)))) break;
+                }
+            }
+            l = k;
+            if (l > lo) H[IDX(l, l - 1)] = 0.0;
+            if (l >= i - 1) { converged = 1; break; }
+            kdefl++;
+            const int i1 = l, i2 = i;
+            double h11, h12, h21, h22, s;
+            if (kdefl % (2 * kexsh) == 0) {
+                s = fabs(H[IDX(i, i - 1)]) + fabs(H[IDX(i - 1, i - 2)]);
+                h11 = 0.75 * s + H[IDX(i, i)]; h12 = -0.4375 * s; h21 = s; h22 = h11;
+            } else if (kdefl % kexsh == 0) {
+                s = fabs(H[IDX(l + 1, l)]) + fabs(H[IDX(l + 2, l + 1)]);
+                h11 = 0.75 * s + H[IDX(l, l)]; h12 = -0.4375 * s; h21 = s; h22 = h11;
+            } else {
+                h11 = H[IDX(i - 1, i - 1)]; h21 = H[IDX(i, i - 1)];
+                h12 = H[IDX(i - 1, i)]; h22 = H[IDX(i, i)];
+            }
+            double rt1r, rt1i, rt2r, rt2i;
+            s = fabs(h11) + fabs(h12) + fabs(h21) + fabs(h22);
+            if (s == 0.0) {
+                rt1r = rt1i = rt2r = rt2i = 0.0;
+            } else {
+                h11 /= s; h21 /= s; h12 /= s; h22 /= s;
+                double tr = (h11 + h22) / 2.0;
+                double det = (h11 - tr) * (h22 - tr) - h12 * h21;
+                double rtdisc = sqrt(fabs(det));
+                if (det >= 0.0) {
+                    rt1r = tr * s; rt2r = rt1r; rt1i = rtdisc * s; rt2i = -rt1i;
+                } else {
+                    rt1r = tr + rtdisc; rt2r = tr - rtdisc;
+                    if (fabs(rt1r - h22) <= fabs(rt2r - h22)) { rt1r *= s; rt2r = rt1r; }
+                    else { rt2r *= s; rt1r = rt2r; }
+                    rt1i = rt2i = 0.0;
+                }
+            }
+            int m;
+            double v[3] = {0.0, 0.0, 0.0};
+            for (m = i - 2; m >= l; m--) {
+                double h21s = H[IDX(m + 1, m)];
+                s = fabs(H[IDX(m, m)] - rt2r) + fabs(rt2i) + fabs(h21s);
+                h21s = H[IDX(m + 1, m)] / s;
+                v[0] = h21s * H[IDX(m, m + 1)]
+                       + (H[IDX(m, m)] - rt1r) * ((H[IDX(m, m)] - rt2r) / s)
+                       - rt1i * (rt2i / s);
+                v[1] = h21s * (H[IDX(m, m)] + H[IDX(m + 1, m + 1)] - rt1r - rt2r);
+                v[2] = h21s * H[IDX(m + 2, m + 1)];
+                s = fabs(v[0]) + fabs(v[1]) + fabs(v[2]);
+                v[0] /= s; v[1] /= s; v[2] /= s;
+                if (m == l) break;
+                double h00 = fabs(H[IDX(m, m - 1)]) * (fabs(v[1]) + fabs(v[2]));
+                double h01 = ulp * fabs(v[0])
+                             * (fabs(H[IDX(m - 1, m - 1)]) + fabs(H[IDX(m, m)])
+                                + fabs(H[IDX(m + 1, m + 1)]));
+                if (h00 <= h01) break;
+            }
+            for (k = m; k <= i - 1; k++) {
+                int nr = (i - k + 1 < 3) ? i - k + 1 : 3;
+                if (k > m) {
+                    v[0] = H[IDX(k, k - 1)]; v[1] = H[IDX(k + 1, k - 1)];
+                    if (nr == 3) v[2] = H[IDX(k + 2, k - 1)];
+                }
+                /* reflector of order nr from v (dlarfg) */
+                double alpha = v[0], t1;
+                if (v[1] == 0.0 && (nr == 2 || v[2] == 0.0)) {
+                    t1 = 0.0;
+                } else {
+                    double beta = -copysign(norm3(alpha, v[1], nr == 3 ? v[2] : 0.0), alpha);
+                    t1 = (beta - alpha) / beta;
+                    double sc = 1.0 / (alpha - beta);
+                    v[1] *= sc; if (nr == 3) v[2] *= sc;
+                    alpha = beta;
+                }
+                v[0] = alpha;
+                if (k > m) {
+                    H[IDX(k, k - 1)] = v[0]; H[IDX(k + 1, k - 1)] = 0.0;
+                    if (k < i - 1) H[IDX(k + 2, k - 1)] = 0.0;
+                } else if (m > l) {
+                    H[IDX(k, k - 1)] *= (1.0 - t1);
+                }
+                double v2 = v[1], t2 = t1 * v2;
+                if (nr == 3) {
+                    double v3 = v[2], t3 = t1 * v3;
+                    for (int j = k; j <= i2; j++) {
+                        double sum = H[IDX(k, j)] + v2 * H[IDX(k + 1, j)] + v3 * H[IDX(k + 2, j)];
+                        H[IDX(k, j)] -= sum * t1;
+                        H[IDX(k + 1, j)] -= sum * t2;
+                        H[IDX(k + 2, j)] -= sum * t3;
+                    }
+                    int jmax = (k + 3 < i) ? k + 3 : i;
+                    for (int j = i1; j <= jmax; j++) {
+                        double sum = H[IDX(j, k)] + v2 * H[IDX(j, k + 1)] + v3 * H[IDX(j, k + 2)];
+                        H[IDX(j, k)] -= sum * t1;
+                        H[IDX(j, k + 1)] -= sum * t2;
+                        H[IDX(j, k + 2)] -= sum * t3;
+                    }
+                } else if (nr == 2) {
+                    for (int j = k; j <= i2; j++) {
+                        double sum = H[IDX(k, j)] + v2 * H[IDX(k + 1, j)];
+                        H[IDX(k, j)] -= sum * t1; H[IDX(k + 1, j)] -= sum * t2;
+                    }
+                    for (int j = i1; j <= i; j++) {
+                        double sum = H[IDX(j, k)] + v2 * H[IDX(j, k + 1)];
+                        H[IDX(j, k)] -= sum * t1; H[IDX(j, k + 1)] -= sum * t2;
+                    }
+                }
+            }
+        }
+        if (!converged) return i + 1;
+        if (l == i) {
+            wr[i] = H[IDX(i, i)]; wi[i] = 0.0;
+        } else {
+            lanv2(H[IDX(i - 1, i - 1)], H[IDX(i - 1, i)], H[IDX(i, i - 1)], H[IDX(i, i)],
+                  &wr[i - 1], &wi[i - 1], &wr[i], &wi[i]);
+        }
+        kdefl = 0;
+        i = l - 1;
+    }
+    return 0;
+}
+
+/* eigenvalues of the balanced matrix A (overwritten), w as (re, im) pairs */
+static int eig_balanced(double *A, const plan_t *p, double *w)
+{
+    double wr[N], wi[N];
+    for (int j = 0; j < N; j++) { wr[j] = A[IDX(j, j)]; wi[j] = 0.0; }
+    hessenberg(A, p->lo, p->hi);
+    int info = p->lo <= p->hi ? hqr(A, p->lo, p->hi, wr, wi) : 0;
+    for (int j = 0; j < N; j++) { w[2 * j] = wr[j]; w[2 * j + 1] = wi[j]; }
+    return info;
+}
+
+/* eigenvalues of count matrices A[k] (row-major N x N) into w[k] (complex); info[k] != 0:
+   no convergence, or a matrix that is not finite */
+void eigvals_batch(long count, const double *A, double *w, int *info)
+{
+    double H[N * N];
+    plan_t p;
+    for (long k = 0; k < count; k++) {
+        memcpy(H, A + k * N * N, sizeof H);
+        info[k] = balance_plan(H, &p);
+        if (info[k] == 0) info[k] = eig_balanced(H, &p, w + 2 * N * k);
+    }
+}
+
+long plan_bytes(void) { return (long)sizeof(plan_t); }
+
+/* eigenvalues of A0[d[k]] + A1[d[k]] / v[k] into w[k]. Where A1[d] is diagonal, the
+   off-diagonal part of the matrix, and with it the balancing, does not depend on v: the
+   balancing of A0[d] is kept in plans[d] (state[d] = 1) and applied at every speed, the
+   same numbers as balancing each matrix; state[d] = 0: not yet computed, 2: per matrix. */
+void affine_eigvals_batch(long count, const double *A0, const double *A1, const long *d,
+                          const double *v, plan_t *plans, int *state, double *w, int *info)
+{
+    double H[N * N];
+    for (long k = 0; k < count; k++) {
+        const long e = d[k];
+        const double *a0 = A0 + e * N * N, *a1 = A1 + e * N * N;
+        if (state[e] == 0) {
+            int diagonal = 1;
+            for (int i = 0; i < N && diagonal; i++)
+                for (int j = 0; j < N; j++)
+                    if (i != j && a1[IDX(i, j)] != 0.0) { diagonal = 0; break; }
+            state[e] = 2;
+            if (diagonal) {
+                memcpy(H, a0, sizeof H);
+                if (balance_plan(H, &plans[e]) == 0) state[e] = 1;
+            }
+        }
+        for (int j = 0; j < N * N; j++) H[j] = a0[j] + a1[j] / v[k];
+        plan_t p;
+        const plan_t *pp = &plans[e];
+        if (state[e] == 1) {
+            balance_apply(H, pp);
+            info[k] = 0;
+        } else {
+            info[k] = balance_plan(H, &p);
+            pp = &p;
+        }
+        if (info[k] == 0) info[k] = eig_balanced(H, pp, w + 2 * N * k);
+    }
+}
+"""
+
+_P = ctypes.c_void_p
+
+
+@cache
+def _library(n: int):
+    """The compiled solver for n x n matrices, or None (no compiler, or n out of range)."""
+    if not 1 <= n <= MAX_STATES:
+        return None
+    lib = build_library("eigvals_small", _SOURCE, [f"-DN={n}"], _FLAGS)
+    if lib is None:
+        return None
+    lib.eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P]
+    lib.eigvals_batch.restype = None
+    lib.affine_eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.affine_eigvals_batch.restype = None
+    lib.plan_bytes.restype = ctypes.c_long
+    return lib
+
+
+def compiled_available(n: int) -> bool:
+    """True when the compiled solver for n x n matrices can be built and loaded."""
+    return _library(n) is not None
+
+
+def _fallback(w: np.ndarray, info: np.ndarray, matrices) -> np.ndarray:
+    bad = np.flatnonzero(info)
+    if bad.size:
+        w[bad] = np.linalg.eigvals(matrices(bad))
+    return w
+
+
+def eigvals(A: np.ndarray) -> np.ndarray:
+    """Eigenvalues of the real matrices ``A`` (..., n, n), as ``numpy.linalg.eigvals``
+    (the same values to rounding; the order within a matrix may differ)."""
+    A = np.asarray(A, dtype=float)
+    n = A.shape[-1]
+    lib = _library(n)
+    if lib is None or A.ndim < 2 or A.shape[-2] != n:
+        return np.linalg.eigvals(A)
+    flat = np.ascontiguousarray(A.reshape(-1, n, n))
+    m = flat.shape[0]
+    w = np.empty((m, n), dtype=complex)
+    info = np.empty(m, dtype=np.intc)
+    if m:
+        lib.eigvals_batch(m, flat.ctypes.data, w.ctypes.data, info.ctypes.data)
+    return _fallback(w, info, lambda i: flat[i]).reshape(A.shape[:-1])
+
+
+class AffineEigenvalues:
+    """Eigenvalues of ``A0[d] + A1[d] / v`` for stacks ``A0``, ``A1`` (systems, n, n) and
+    any list of (system, speed) pairs; the balancing of each system is computed at its
+    first use and kept (see the module docstring)."""
+
+    def __init__(self, A0: np.ndarray, A1: np.ndarray) -> None:
+        self.A0 = np.ascontiguousarray(A0, dtype=float)
+        self.A1 = np.ascontiguousarray(A1, dtype=float)
+        if self.A0.ndim != 3 or self.A0.shape != self.A1.shape:
+            raise ValueError("A0 and A1 must be stacks of equal square matrices")
+        self.n = self.A0.shape[-1]
+        self._lib = _library(self.n) if self.A0.shape[1] == self.n else None
+        if self._lib is not None:
+            self._plans = np.zeros(self.A0.shape[0] * self._lib.plan_bytes(), dtype=np.uint8)
+            self._state = np.zeros(self.A0.shape[0], dtype=np.intc)
+
+    @property
+    def compiled(self) -> bool:
+        return self._lib is not None
+
+    def matrices(self, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        return self.A0[design] + self.A1[design] / speeds[:, None, None]
+
+    def __call__(self, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """Eigenvalues (k, n) of the systems ``design`` (k,) at ``speeds`` (k,) m/s."""
+        d = np.ascontiguousarray(design, dtype=np.int_)
+        v = np.ascontiguousarray(speeds, dtype=float)
+        if self._lib is None:
+            return np.linalg.eigvals(self.matrices(d, v))
+        k = d.size
+        w = np.empty((k, self.n), dtype=complex)
+        info = np.empty(k, dtype=np.intc)
+        if k:
+            self._lib.affine_eigvals_batch(
+                k,
+                self.A0.ctypes.data,
+                self.A1.ctypes.data,
+                d.ctypes.data,
+                v.ctypes.data,
+                self._plans.ctypes.data,
+                self._state.ctypes.data,
+                w.ctypes.data,
+                info.ctypes.data,
+            )
+        return _fallback(w, info, lambda i: self.matrices(d[i], v[i]))
