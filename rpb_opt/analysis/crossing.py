@@ -26,9 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from scipy.optimize import brentq
 
+from rpb_opt.analysis.eigvals_small import AffineEigenvalues
 from rpb_opt.errors import AnalysisError
 
 KMH = 1.0 / 3.6  # m/s per km/h
@@ -45,7 +45,6 @@ __all__ = [
 ]
 
 STEP_FRACTION = 1e-2
-_ZGETRF, _ZGETRS = scipy.linalg.lapack.zgetrf, scipy.linalg.lapack.zgetrs
 MARGIN = 1.0  # coarse intervals with an end above -MARGIN * (largest coarse step of g) are refined
 
 
@@ -68,38 +67,31 @@ def newton_crossing(
     tol: float,
     relevant: Callable[[np.ndarray], np.ndarray] | None = None,
     max_iter: int = 12,
-    eigenvalues: Callable[[float], np.ndarray] | None = None,
+    solver: AffineEigenvalues | None = None,
+    design: int = 0,
 ) -> Crossing | None:
     """Crossing speed in ``bracket`` (m/s) with ``g`` given at its ends; ``relevant`` maps
-    eigenvalues to the mask of those that count (default: all); ``eigenvalues(V)`` gives
-    those of ``A(V)`` (default: ``numpy.linalg.eigvals``)."""
+    eigenvalues to the mask of those that count (default: all). The eigenvalues and vectors
+    come from ``solver`` (its system ``design``; default: one for ``A0``, ``A1``)."""
     a, b = float(bracket[0]), float(bracket[1])
     ga, gb = float(g_bracket[0]), float(g_bracket[1])
     if not (a < b and ga <= 0.0 < gb):
         return None
+    if solver is None:
+        solver, design = AffineEigenvalues(np.asarray(A0)[None], np.asarray(A1)[None]), 0
+    d = np.array([design])
     v = a - ga * (b - a) / (gb - ga)
-    n = A0.shape[0]
-    ones = np.ones(n, dtype=complex)
     for it in range(1, max_iter + 1):
-        A = A0 + A1 / v
-        eigs = np.linalg.eigvals(A) if eigenvalues is None else eigenvalues(v)
+        speed = np.array([v])
+        eigs = solver(d, speed)[0]
         if relevant is not None:
             eigs = eigs[relevant(eigs)]
         lam = complex(eigs[int(np.argmax(eigs.real))])
         g = lam.real
-        # shifted off lambda by a relative 1e-10: never an exactly singular LU, and the
-        # step of inverse iteration still gains |gap| / 1e-10 on the other eigenvectors
-        shift = lam + 1e-10 * max(abs(lam), 1.0)
-        with np.errstate(all="ignore"):
-            # LAPACK's getrf/getrs as lu_factor/lu_solve call them, without their wrappers
-            lu, piv, _ = _ZGETRF(A - shift * np.eye(n), overwrite_a=True)
-            x = _ZGETRS(lu, piv, ones, trans=0)[0]
-            y = _ZGETRS(lu, piv, ones, trans=2)[0]  # (A - lam I)^H y
-        x, y = x / np.linalg.norm(x), y / np.linalg.norm(y)
-        yx = np.vdot(y, x)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and abs(yx) > 0):
+        x, dlam_, ok = solver.vectors(d, speed, np.array([lam]))
+        if not ok[0]:
             return None
-        dlam = complex(-np.vdot(y, A1 @ x) / (yx * v**2))
+        dlam = complex(dlam_[0])
         if g <= 0.0:
             a, ga = v, g
         else:
@@ -107,7 +99,7 @@ def newton_crossing(
         slope = dlam.real
         step = -g / slope if slope > 0.0 else np.inf
         if abs(step) <= STEP_FRACTION * tol or b - a <= STEP_FRACTION * tol:
-            return Crossing(v, lam, x, dlam, it)
+            return Crossing(v, lam, x[0], dlam, it)
         v_new = v + step
         if not a < v_new < b:
             v_new = 0.5 * (a + b)
@@ -300,48 +292,33 @@ def newton_crossings(
     tol: float,
     relevant: Callable[[np.ndarray], np.ndarray] | None = None,
     max_iter: int = 12,
-    eigenvalues: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    solver: AffineEigenvalues | None = None,
+    designs: np.ndarray | None = None,
 ) -> list[Crossing | None]:
     """:func:`newton_crossing` for a stack of systems ``A0[i] + A1[i]/V`` with brackets
     ``brackets[i]``: the same iteration, each step one batched eigenvalue call and one
-    batched pair of complex solves over the systems not yet converged.
-    ``eigenvalues(i, V)`` gives those of the systems ``i`` at the speeds ``V`` (default:
-    ``numpy.linalg.eigvals``)."""
-    A0, A1 = np.asarray(A0, dtype=float), np.asarray(A1, dtype=float)
+    batched call for the vectors over the systems not yet converged (system ``i`` is
+    ``designs[i]`` of ``solver``; default: a solver for ``A0``, ``A1``)."""
     a, b = (np.array(x, dtype=float) for x in np.asarray(brackets, dtype=float).reshape(-1, 2).T)
     ga, gb = (
         np.array(x, dtype=float) for x in np.asarray(g_brackets, dtype=float).reshape(-1, 2).T
     )
+    if solver is None:
+        solver, designs = AffineEigenvalues(A0, A1), np.arange(a.size)
+    designs = np.asarray(designs, dtype=int)
     out: list[Crossing | None] = [None] * a.size
     active = np.flatnonzero((a < b) & (ga <= 0.0) & (gb > 0.0))
     with np.errstate(all="ignore"):
         v = a - ga * (b - a) / (gb - ga)
-    n = A0.shape[-1]
-    eye = np.eye(n)
     for it in range(1, max_iter + 1):
         if active.size == 0:
             break
         vk = v[active]
-        A = A0[active] + A1[active] / vk[:, None, None]
-        eigs = np.linalg.eigvals(A) if eigenvalues is None else eigenvalues(active, vk)
+        eigs = solver(designs[active], vk)
         re = eigs.real if relevant is None else np.where(relevant(eigs), eigs.real, -np.inf)
         lam = eigs[np.arange(active.size), np.argmax(re, axis=1)]
         g = lam.real
-        shift = lam + 1e-10 * np.maximum(np.abs(lam), 1.0)
-        M = A - shift[:, None, None] * eye
-        rhs = np.ones((active.size, n, 1), dtype=complex)
-        with np.errstate(all="ignore"):
-            try:
-                x = np.linalg.solve(M, rhs)[..., 0]
-                y = np.linalg.solve(np.conj(np.swapaxes(M, 1, 2)), rhs)[..., 0]
-            except np.linalg.LinAlgError:  # an exactly singular shift: the scalar path decides
-                break
-            x = x / np.linalg.norm(x, axis=1, keepdims=True)
-            y = y / np.linalg.norm(y, axis=1, keepdims=True)
-            yx = np.sum(np.conj(y) * x, axis=1)
-            ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & (np.abs(yx) > 0)
-            Ax = np.einsum("kij,kj->ki", A1[active], x)
-            dlam = -np.sum(np.conj(y) * Ax, axis=1) / (yx * vk**2)
+        x, dlam, ok = solver.vectors(designs[active], vk, lam)
         neg = g <= 0.0
         a[active] = np.where(neg, vk, a[active])
         ga[active] = np.where(neg, g, ga[active])

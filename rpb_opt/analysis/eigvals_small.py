@@ -440,6 +440,141 @@ void eigvals_batch(long count, const double *A, double *w, int *info)
 
 long plan_bytes(void) { return (long)sizeof(plan_t); }
 
+/* q = a / b for complex a, b (Smith's algorithm: no overflow of |b|^2) */
+static inline void cdiv(double ar, double ai, double br, double bi, double *qr, double *qi)
+{
+    if (fabs(br) >= fabs(bi)) {
+        double r = bi / br, den = br + bi * r;
+        *qr = (ar + ai * r) / den;
+        *qi = (ai - ar * r) / den;
+    } else {
+        double r = br / bi, den = bi + br * r;
+        *qr = (ar * r + ai) / den;
+        *qi = (ai * r - ar) / den;
+    }
+}
+
+/* Right and left eigenvectors x, y of A = A0[d[k]] + A1[d[k]] / v[k] for its eigenvalue
+   lam[k]: one step of inverse iteration from the vector of ones, (A - s I) x = 1 and
+   (A - s I)^H y = 1 with s = lam + 1e-10 max(|lam|, 1) (an LU factorisation with partial
+   pivoting, as LAPACK zgetrf/zgetrs, serves both), each normalised to unit 2-norm; then
+   dlam = -y^H A1 x / (y^H x v^2), the derivative of lam with respect to v. ok[k] = 0 where
+   the shifted matrix is exactly singular, the vectors are not finite or y^H x = 0. */
+void crossing_vectors(long count, const double *A0, const double *A1, const long *d,
+                      const double *v, const double *lam, double *x_out, double *dlam,
+                      int *ok)
+{
+    double Mr[N * N], Mi[N * N], xr[N], xi[N], yr[N], yi[N];
+    int piv[N];
+    for (long k = 0; k < count; k++) {
+        const double *a0 = A0 + d[k] * N * N, *a1 = A1 + d[k] * N * N, vk = v[k];
+        const double lr = lam[2 * k], li = lam[2 * k + 1];
+        const double sr = lr + 1e-10 * MAX2(sqrt(lr * lr + li * li), 1.0), si = li;
+        for (int j = 0; j < N * N; j++) { Mr[j] = a0[j] + a1[j] / vk; Mi[j] = 0.0; }
+        for (int j = 0; j < N; j++) { Mr[IDX(j, j)] -= sr; Mi[IDX(j, j)] = -si; }
+        int good = 1;
+        for (int c = 0; c < N && good; c++) {
+            int p = c;
+            double best = fabs(Mr[IDX(c, c)]) + fabs(Mi[IDX(c, c)]);
+            for (int r = c + 1; r < N; r++) {
+                double t = fabs(Mr[IDX(r, c)]) + fabs(Mi[IDX(r, c)]);
+                if (t > best) { best = t; p = r; }
+            }
+            piv[c] = p;
+            if (best == 0.0) { good = 0; break; }
+            if (p != c)
+                for (int j = 0; j < N; j++) {
+                    double t = Mr[IDX(c, j)]; Mr[IDX(c, j)] = Mr[IDX(p, j)]; Mr[IDX(p, j)] = t;
+                    t = Mi[IDX(c, j)]; Mi[IDX(c, j)] = Mi[IDX(p, j)]; Mi[IDX(p, j)] = t;
+                }
+            double ir, ii;
+            cdiv(1.0, 0.0, Mr[IDX(c, c)], Mi[IDX(c, c)], &ir, &ii);
+            for (int r = c + 1; r < N; r++) {
+                double lr_ = Mr[IDX(r, c)] * ir - Mi[IDX(r, c)] * ii;
+                double li_ = Mr[IDX(r, c)] * ii + Mi[IDX(r, c)] * ir;
+                Mr[IDX(r, c)] = lr_; Mi[IDX(r, c)] = li_;
+                for (int j = c + 1; j < N; j++) {
+                    double ur = Mr[IDX(c, j)], ui = Mi[IDX(c, j)];
+                    Mr[IDX(r, j)] -= lr_ * ur - li_ * ui;
+                    Mi[IDX(r, j)] -= lr_ * ui + li_ * ur;
+                }
+            }
+        }
+        double *xo = x_out + 2 * N * k;
+        if (!good) {
+            ok[k] = 0;
+            for (int j = 0; j < 2 * N; j++) xo[j] = NAN;
+            dlam[2 * k] = dlam[2 * k + 1] = NAN;
+            continue;
+        }
+        /* x: P L U x = 1 */
+        for (int j = 0; j < N; j++) { xr[j] = 1.0; xi[j] = 0.0; }
+        for (int c = 0; c < N; c++)
+            if (piv[c] != c) {
+                double t = xr[c]; xr[c] = xr[piv[c]]; xr[piv[c]] = t;
+                t = xi[c]; xi[c] = xi[piv[c]]; xi[piv[c]] = t;
+            }
+        for (int r = 1; r < N; r++)
+            for (int j = 0; j < r; j++) {
+                xr[r] -= Mr[IDX(r, j)] * xr[j] - Mi[IDX(r, j)] * xi[j];
+                xi[r] -= Mr[IDX(r, j)] * xi[j] + Mi[IDX(r, j)] * xr[j];
+            }
+        for (int r = N - 1; r >= 0; r--) {
+            for (int j = r + 1; j < N; j++) {
+                xr[r] -= Mr[IDX(r, j)] * xr[j] - Mi[IDX(r, j)] * xi[j];
+                xi[r] -= Mr[IDX(r, j)] * xi[j] + Mi[IDX(r, j)] * xr[j];
+            }
+            cdiv(xr[r], xi[r], Mr[IDX(r, r)], Mi[IDX(r, r)], &xr[r], &xi[r]);
+        }
+        /* y: (P L U)^H y = U^H L^H P^T y = 1 */
+        for (int r = 0; r < N; r++) {
+            double br = 1.0, bi = 0.0;
+            for (int j = 0; j < r; j++) { /* conj(U[j][r]) y[j] */
+                br -= Mr[IDX(j, r)] * yr[j] + Mi[IDX(j, r)] * yi[j];
+                bi -= Mr[IDX(j, r)] * yi[j] - Mi[IDX(j, r)] * yr[j];
+            }
+            cdiv(br, bi, Mr[IDX(r, r)], -Mi[IDX(r, r)], &yr[r], &yi[r]);
+        }
+        for (int r = N - 2; r >= 0; r--)
+            for (int j = r + 1; j < N; j++) { /* conj(L[j][r]) y[j] */
+                yr[r] -= Mr[IDX(j, r)] * yr[j] + Mi[IDX(j, r)] * yi[j];
+                yi[r] -= Mr[IDX(j, r)] * yi[j] - Mi[IDX(j, r)] * yr[j];
+            }
+        for (int c = N - 1; c >= 0; c--)
+            if (piv[c] != c) {
+                double t = yr[c]; yr[c] = yr[piv[c]]; yr[piv[c]] = t;
+                t = yi[c]; yi[c] = yi[piv[c]]; yi[piv[c]] = t;
+            }
+        double nx = 0.0, ny = 0.0;
+        for (int j = 0; j < N; j++) {
+            nx += xr[j] * xr[j] + xi[j] * xi[j];
+            ny += yr[j] * yr[j] + yi[j] * yi[j];
+        }
+        nx = sqrt(nx); ny = sqrt(ny);
+        double yxr = 0.0, yxi = 0.0, nr_ = 0.0, ni_ = 0.0;
+        int finite = 1;
+        for (int j = 0; j < N; j++) {
+            xr[j] /= nx; xi[j] /= nx; yr[j] /= ny; yi[j] /= ny;
+            finite &= isfinite(xr[j]) && isfinite(xi[j]) && isfinite(yr[j]) && isfinite(yi[j]);
+            xo[2 * j] = xr[j]; xo[2 * j + 1] = xi[j];
+        }
+        for (int i = 0; i < N; i++) {
+            double ar = 0.0, ai = 0.0; /* (A1 x)_i */
+            for (int j = 0; j < N; j++) {
+                ar += a1[IDX(i, j)] * xr[j];
+                ai += a1[IDX(i, j)] * xi[j];
+            }
+            yxr += yr[i] * xr[i] + yi[i] * xi[i];
+            yxi += yr[i] * xi[i] - yi[i] * xr[i];
+            nr_ += yr[i] * ar + yi[i] * ai;
+            ni_ += yr[i] * ai - yi[i] * ar;
+        }
+        ok[k] = finite && (yxr != 0.0 || yxi != 0.0);
+        if (!ok[k]) { dlam[2 * k] = dlam[2 * k + 1] = NAN; continue; }
+        cdiv(-nr_, -ni_, yxr * vk * vk, yxi * vk * vk, &dlam[2 * k], &dlam[2 * k + 1]);
+    }
+}
+
 /* eigenvalues of A0[d[k]] + A1[d[k]] / v[k] into w[k]. Where A1[d] is diagonal, the
    off-diagonal part of the matrix, and with it the balancing, does not depend on v: the
    balancing of A0[d] is kept in plans[d] (state[d] = 1) and applied at every speed, the
@@ -493,6 +628,8 @@ def _library(n: int):
     lib.affine_eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.affine_eigvals_batch.restype = None
     lib.plan_bytes.restype = ctypes.c_long
+    lib.crossing_vectors.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.crossing_vectors.restype = None
     return lib
 
 
@@ -528,7 +665,8 @@ def eigvals(A: np.ndarray) -> np.ndarray:
 class AffineEigenvalues:
     """Eigenvalues of ``A0[d] + A1[d] / v`` for stacks ``A0``, ``A1`` (systems, n, n) and
     any list of (system, speed) pairs; the balancing of each system is computed at its
-    first use and kept (see the module docstring)."""
+    first use and kept (see the module docstring). :meth:`vectors` gives the right and left
+    eigenvectors of one eigenvalue per pair and its derivative with respect to ``v``."""
 
     def __init__(self, A0: np.ndarray, A1: np.ndarray) -> None:
         self.A0 = np.ascontiguousarray(A0, dtype=float)
@@ -538,8 +676,12 @@ class AffineEigenvalues:
         self.n = self.A0.shape[-1]
         self._lib = _library(self.n) if self.A0.shape[1] == self.n else None
         if self._lib is not None:
-            self._plans = np.zeros(self.A0.shape[0] * self._lib.plan_bytes(), dtype=np.uint8)
+            plans = np.zeros(self.A0.shape[0] * self._lib.plan_bytes(), dtype=np.uint8)
             self._state = np.zeros(self.A0.shape[0], dtype=np.intc)
+            self._plans = plans
+            # addresses of the arrays every call passes (ctypes' .data costs ~1 us each)
+            self._fixed = (self.A0.ctypes.data, self.A1.ctypes.data)
+            self._plan_ptrs = (plans.ctypes.data, self._state.ctypes.data)
 
     @property
     def compiled(self) -> bool:
@@ -559,14 +701,59 @@ class AffineEigenvalues:
         info = np.empty(k, dtype=np.intc)
         if k:
             self._lib.affine_eigvals_batch(
-                k,
-                self.A0.ctypes.data,
-                self.A1.ctypes.data,
-                d.ctypes.data,
-                v.ctypes.data,
-                self._plans.ctypes.data,
-                self._state.ctypes.data,
-                w.ctypes.data,
-                info.ctypes.data,
-            )
-        return _fallback(w, info, lambda i: self.matrices(d[i], v[i]))
+                k, *self._fixed, d.ctypes.data, v.ctypes.data, *self._plan_ptrs,
+                w.ctypes.data, info.ctypes.data,
+            )  # fmt: skip
+            if info.any():
+                bad = np.flatnonzero(info)
+                w[bad] = np.linalg.eigvals(self.matrices(d[bad], v[bad]))
+        return w
+
+    def vectors(
+        self, design: np.ndarray, speeds: np.ndarray, eigenvalues: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each system ``design[k]`` at ``speeds[k]`` and its eigenvalue
+        ``eigenvalues[k]``: the right eigenvector x (unit 2-norm), the derivative
+        ``d lambda / dV = -y^H A1 x / (y^H x V^2)`` with the left eigenvector y, and whether
+        both are usable. One step of inverse iteration from the vector of ones on
+        ``A - s I``, ``s = lambda + 1e-10 max(|lambda|, 1)`` (never exactly singular, and
+        the step still gains ``|gap| / 1e-10`` on the other eigenvectors), one LU
+        factorisation with partial pivoting for both vectors."""
+        d = np.ascontiguousarray(design, dtype=np.int_)
+        v = np.ascontiguousarray(speeds, dtype=float)
+        lam = np.ascontiguousarray(eigenvalues, dtype=complex)
+        k = d.size
+        if self._lib is None:
+            return _vectors_numpy(self.matrices(d, v), self.A1[d], v, lam)
+        x = np.empty((k, self.n), dtype=complex)
+        dlam = np.empty(k, dtype=complex)
+        ok = np.empty(k, dtype=np.intc)
+        if k:
+            self._lib.crossing_vectors(
+                k, *self._fixed, d.ctypes.data, v.ctypes.data, lam.ctypes.data,
+                x.ctypes.data, dlam.ctypes.data, ok.ctypes.data,
+            )  # fmt: skip
+        return x, dlam, ok.astype(bool)
+
+
+def _vectors_numpy(
+    A: np.ndarray, A1: np.ndarray, v: np.ndarray, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`AffineEigenvalues.vectors` by numpy's batched solves."""
+    k, n = A.shape[0], A.shape[-1]
+    shift = lam + 1e-10 * np.maximum(np.abs(lam), 1.0)
+    M = A - shift[:, None, None] * np.eye(n)
+    rhs = np.ones((k, n, 1), dtype=complex)
+    with np.errstate(all="ignore"):
+        try:
+            x = np.linalg.solve(M, rhs)[..., 0]
+            y = np.linalg.solve(np.conj(np.swapaxes(M, 1, 2)), rhs)[..., 0]
+        except np.linalg.LinAlgError:  # an exactly singular shift
+            nan = np.full((k, n), np.nan, dtype=complex)
+            return nan, np.full(k, np.nan, dtype=complex), np.zeros(k, dtype=bool)
+        x = x / np.linalg.norm(x, axis=1, keepdims=True)
+        y = y / np.linalg.norm(y, axis=1, keepdims=True)
+        yx = np.sum(np.conj(y) * x, axis=1)
+        ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & (np.abs(yx) > 0)
+        dlam = -np.sum(np.conj(y) * np.einsum("kij,kj->ki", A1, x), axis=1) / (yx * v**2)
+    return x, dlam, ok

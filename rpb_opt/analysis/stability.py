@@ -43,7 +43,6 @@ from rpb_opt.models.bogie import BogieSystem, contact_from_config, system_from_c
 _NEUTRAL_REL = 1e-11
 SCAN_STRIDE = 3  # the bracket scan evaluates every third speed first (crossing._strided_scan)
 _REAL_REL = 1e-7  # |Im| below this fraction of |lambda|: a real (non-oscillatory) eigenvalue
-_ZERO = np.zeros(1, dtype=int)
 
 
 @dataclass(frozen=True)
@@ -234,9 +233,7 @@ def critical_speed(
     found: list[Crossing] = []
 
     def newton(bracket, g_bracket):  # Newton on the crossing eigenvalue (crossing.py)
-        c = newton_crossing(
-            A0, A1, bracket, g_bracket, tol, _relevant, eigenvalues=lambda v: solver(_ZERO, [v])[0]
-        )
+        c = newton_crossing(A0, A1, bracket, g_bracket, tol, _relevant, solver=solver)
         if c is None:
             return None
         found.append(c)
@@ -312,7 +309,6 @@ def critical_speed_batch(
         stride=stride,
     )
     idx = [i for i, r in enumerate(scans) if not isinstance(r, SpeedRangeError)]
-    where = np.array(idx, dtype=int)
     found = newton_crossings(
         A0[idx],
         A1[idx],
@@ -320,7 +316,8 @@ def critical_speed_batch(
         [scans[i][1] for i in idx],
         tol,
         _relevant,
-        eigenvalues=lambda j, v: solver(where[j], v),
+        solver=solver,
+        designs=np.array(idx, dtype=int),
     )
     res: list[CriticalSpeed | SpeedRangeError] = list(scans)  # type: ignore[arg-type]
     for i, c in zip(idx, found, strict=True):
