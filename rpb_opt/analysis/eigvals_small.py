@@ -30,9 +30,10 @@ import numpy as np
 
 from rpb_opt.analysis.timesim import build_library
 
-__all__ = ["AffineEigenvalues", "eigvals", "compiled_available", "MAX_STATES"]
+__all__ = ["AffineEigenvalues", "eigvals", "compiled_available", "MAX_STATES", "COMPILED"]
 
 MAX_STATES = 64  # stack arrays of n^2 doubles per matrix; beyond, numpy
+COMPILED = True  # False: every solver built without ``compiled=`` uses LAPACK (numpy)
 # without -ffp-contract: no fused multiply-adds, the same numbers with and without -march
 _FLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math-errno"]
 
@@ -425,6 +426,13 @@ static int eig_balanced(double *A, const plan_t *p, double *w)
     return info;
 }
 
+static int all_finite(const double *A)
+{
+    double s = 0.0;
+    for (int j = 0; j < N * N; j++) s += A[j] * 0.0; /* NaN for any inf or NaN */
+    return s == 0.0;
+}
+
 /* eigenvalues of count matrices A[k] (row-major N x N) into w[k] (complex); info[k] != 0:
    no convergence, or a matrix that is not finite */
 void eigvals_batch(long count, const double *A, double *w, int *info)
@@ -433,7 +441,7 @@ void eigvals_batch(long count, const double *A, double *w, int *info)
     plan_t p;
     for (long k = 0; k < count; k++) {
         memcpy(H, A + k * N * N, sizeof H);
-        info[k] = balance_plan(H, &p);
+        info[k] = all_finite(H) ? balance_plan(H, &p) : -1;
         if (info[k] == 0) info[k] = eig_balanced(H, &p, w + 2 * N * k);
     }
 }
@@ -600,6 +608,10 @@ void affine_eigvals_batch(long count, const double *A0, const double *A1, const 
         for (int j = 0; j < N * N; j++) H[j] = a0[j] + a1[j] / v[k];
         plan_t p;
         const plan_t *pp = &plans[e];
+        if (!all_finite(H)) {
+            info[k] = -1;
+            continue;
+        }
         if (state[e] == 1) {
             balance_apply(H, pp);
             info[k] = 0;
@@ -666,15 +678,18 @@ class AffineEigenvalues:
     """Eigenvalues of ``A0[d] + A1[d] / v`` for stacks ``A0``, ``A1`` (systems, n, n) and
     any list of (system, speed) pairs; the balancing of each system is computed at its
     first use and kept (see the module docstring). :meth:`vectors` gives the right and left
-    eigenvectors of one eigenvalue per pair and its derivative with respect to ``v``."""
+    eigenvectors of one eigenvalue per pair and its derivative with respect to ``v``.
+    ``compiled=False`` (or :data:`COMPILED` False) computes the same by LAPACK through
+    numpy (``dgeev``, batched LU solves)."""
 
-    def __init__(self, A0: np.ndarray, A1: np.ndarray) -> None:
+    def __init__(self, A0: np.ndarray, A1: np.ndarray, compiled: bool | None = None) -> None:
         self.A0 = np.ascontiguousarray(A0, dtype=float)
         self.A1 = np.ascontiguousarray(A1, dtype=float)
         if self.A0.ndim != 3 or self.A0.shape != self.A1.shape:
             raise ValueError("A0 and A1 must be stacks of equal square matrices")
         self.n = self.A0.shape[-1]
-        self._lib = _library(self.n) if self.A0.shape[1] == self.n else None
+        use = COMPILED if compiled is None else compiled
+        self._lib = _library(self.n) if use and self.A0.shape[1] == self.n else None
         if self._lib is not None:
             plans = np.zeros(self.A0.shape[0] * self._lib.plan_bytes(), dtype=np.uint8)
             self._state = np.zeros(self.A0.shape[0], dtype=np.intc)
