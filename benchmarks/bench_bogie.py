@@ -4,7 +4,13 @@ Compares, in the same run and at the same accuracy (the config's speed tolerance
 
 - the CasADi-built model (``A(V) = A0 + A1/V`` from one Function call per parameter set) with
   :func:`rpb_opt.analysis.stability.critical_speed`: the bracket scan, then Newton on the
-  crossing eigenvalue (:mod:`rpb_opt.analysis.crossing`);
+  crossing eigenvalue (:mod:`rpb_opt.analysis.crossing`), its eigenvalue problems solved by
+  the compiled solver of :mod:`rpb_opt.analysis.eigvals_small`; and the same for many
+  designs at once (:func:`rpb_opt.analysis.stability.critical_speed_batch`);
+- both with LAPACK instead (``numpy.linalg.eigvals``, ``dgeev``, and numpy's solves for the
+  eigenvectors: ``eigvals_small.COMPILED = False``), the search as it was before the
+  compiled solver;
+- the eigenvalue problems of the batched search alone, by LAPACK and by the compiled solver;
 - the same scan refined by Brent's method (the bracketed search without Newton), with the
   eigen-decomposition at the result for the mode shape;
 - a plain numpy/scipy eigenvalue scan: the textbook equations of motion assembled in numpy at
@@ -27,6 +33,8 @@ import scipy.linalg
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from rpb_opt.analysis import eigvals_small  # noqa: E402
+from rpb_opt.analysis.eigvals_small import AffineEigenvalues  # noqa: E402
 from rpb_opt.analysis.stability import (  # noqa: E402
     KMH,
     _eig,
@@ -131,7 +139,7 @@ def bench(path: Path, repeat: int) -> None:
         _eig(sys_i, v)
         return v, calls + 1
 
-    t_casadi = t_brent = t_full = t_batch = np.inf
+    t_casadi = t_brent = t_full = t_batch = t_lapack = t_batch_lapack = np.inf
     for _ in range(3):  # alternate, best of three (CPU time: the machine may be shared)
         t0 = time.process_time()
         batch = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
@@ -140,6 +148,19 @@ def bench(path: Path, repeat: int) -> None:
         for sys_i in systems:
             cs = critical_speed(sys_i, rng, tol=tol, bracket_points=an.bracket_points)
         t_casadi = min(t_casadi, (time.process_time() - t0) / repeat)
+        eigvals_small.COMPILED = False  # the same search with LAPACK
+        try:
+            t0 = time.process_time()
+            batch_lapack = critical_speed_batch(
+                systems, rng, tol=tol, bracket_points=an.bracket_points
+            )
+            t_batch_lapack = min(t_batch_lapack, (time.process_time() - t0) / repeat)
+            t0 = time.process_time()
+            for sys_i in systems:
+                cs_lapack = critical_speed(sys_i, rng, tol=tol, bracket_points=an.bracket_points)
+            t_lapack = min(t_lapack, (time.process_time() - t0) / repeat)
+        finally:
+            eigvals_small.COMPILED = True
         t0 = time.process_time()
         for sys_i in systems:
             cs_full = critical_speed(
@@ -158,32 +179,58 @@ def bench(path: Path, repeat: int) -> None:
     t_scan = time.process_time() - t0
 
     print(f"{cfg.name}: {len(system.state_names)} states, speed tolerance {tol:.2e} m/s")
-    print(
-        f"  CasADi model + coarse scan + Newton: {t_casadi * 1e3:5.3f} ms per critical speed "
-        f"({cs.evaluations} eigenvalue problems), V_c = {cs.speed_kmh:.4f} km/h"
-    )
-    cb = batch[-1]
+    cb, cbl = batch[-1], batch_lapack[-1]
     ev_batch = np.mean([c.evaluations for c in batch])
     print(
-        f"  same, {repeat} designs batched     : {t_batch * 1e3:5.3f} ms per critical speed "
+        f"  single, compiled eigenvalues     : {t_casadi * 1e3:5.3f} ms per critical speed "
+        f"({cs.evaluations} eigenvalue problems), V_c = {cs.speed_kmh:.4f} km/h"
+    )
+    print(
+        f"  single, LAPACK eigenvalues       : {t_lapack * 1e3:5.3f} ms per critical speed "
+        f"({cs_lapack.evaluations} eigenvalue problems), V_c = {cs_lapack.speed_kmh:.4f} km/h"
+    )
+    print(
+        f"  ratio LAPACK / compiled, single  : {t_lapack / t_casadi:8.2f} x;"
+        f" |difference| = {abs(cs_lapack.speed - cs.speed):.2e} m/s"
+    )
+    print(
+        f"  {repeat} designs batched, compiled  : {t_batch * 1e3:5.3f} ms per critical speed "
         f"({ev_batch:.1f} eigenvalue problems), V_c = {cb.speed_kmh:.4f} km/h"
+    )
+    print(
+        f"  {repeat} designs batched, LAPACK    : {t_batch_lapack * 1e3:5.3f} ms per critical "
+        f"speed, V_c = {cbl.speed_kmh:.4f} km/h"
+    )
+    print(
+        f"  ratio LAPACK / compiled, batched : {t_batch_lapack / t_batch:8.2f} x;"
+        f" |difference| = {abs(cbl.speed - cb.speed):.2e} m/s"
     )
     print(
         f"  ratio single / batched           : {t_casadi / t_batch:8.2f} x;"
         f" |difference| = {abs(cb.speed - cs.speed):.2e} m/s"
     )
-    # what the batched path cannot go below: its eigenvalue problems, in one LAPACK call
+    # the eigenvalue problems of the batched search alone, each way in one call
     A0, A1 = system.affine_state_matrices()
     k = int(round(ev_batch * repeat))
-    stack = A0[None] + A1[None] / np.linspace(rng[0], rng[1], k)[:, None, None]
-    t_eig = np.inf
+    speeds = np.linspace(rng[0], rng[1], k)
+    stack = A0[None] + A1[None] / speeds[:, None, None]
+    solver = AffineEigenvalues(A0[None], A1[None])
+    design = np.zeros(k, dtype=int)
+    t_eig = t_eig_c = np.inf
     for _ in range(3):
         t0 = time.process_time()
         np.linalg.eigvals(stack)
         t_eig = min(t_eig, (time.process_time() - t0) / repeat)
+        t0 = time.process_time()
+        solver(design, speeds)
+        t_eig_c = min(t_eig_c, (time.process_time() - t0) / repeat)
     print(
-        f"  its eigenvalue problems alone    : {t_eig * 1e3:5.3f} ms per design "
-        f"({1e6 * t_eig * repeat / k:.1f} us each, batched LAPACK dgeev)"
+        f"  its eigenvalue problems, LAPACK  : {t_eig * 1e3:5.3f} ms per design "
+        f"({1e6 * t_eig * repeat / k:.1f} us each, batched dgeev)"
+    )
+    print(
+        f"  its eigenvalue problems, compiled: {t_eig_c * 1e3:5.3f} ms per design "
+        f"({1e6 * t_eig_c * repeat / k:.1f} us each, one call); ratio {t_eig / t_eig_c:.2f} x"
     )
     print(
         f"  CasADi model + full scan + Newton: {t_full * 1e3:7.3f} ms per critical speed "

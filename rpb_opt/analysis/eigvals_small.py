@@ -27,6 +27,7 @@ import ctypes
 from functools import cache
 
 import numpy as np
+import scipy.linalg
 
 from rpb_opt.analysis.timesim import build_library
 
@@ -583,48 +584,68 @@ void crossing_vectors(long count, const double *A0, const double *A1, const long
     }
 }
 
-/* eigenvalues of A0[d[k]] + A1[d[k]] / v[k] into w[k]. Where A1[d] is diagonal, the
-   off-diagonal part of the matrix, and with it the balancing, does not depend on v: the
-   balancing of A0[d] is kept in plans[d] (state[d] = 1) and applied at every speed, the
-   same numbers as balancing each matrix; state[d] = 0: not yet computed, 2: per matrix. */
+/* eigenvalues of A0[e] + A1[e] / v into w. Where A1[e] is diagonal, the off-diagonal part
+   of the matrix, and with it the balancing, does not depend on v: the balancing of A0[e] is
+   kept in plans[e] (state[e] = 1) and applied at every speed, the same numbers as balancing
+   each matrix; state[e] = 0: not yet computed, 2: balanced matrix by matrix. */
+static int affine_one(long e, double v, const double *A0, const double *A1, plan_t *plans,
+                      int *state, double *w)
+{
+    double H[N * N];
+    const double *a0 = A0 + e * N * N, *a1 = A1 + e * N * N;
+    if (state[e] == 0) {
+        int diagonal = 1;
+        for (int i = 0; i < N && diagonal; i++)
+            for (int j = 0; j < N; j++)
+                if (i != j && a1[IDX(i, j)] != 0.0) { diagonal = 0; break; }
+        state[e] = 2;
+        if (diagonal) {
+            memcpy(H, a0, sizeof H);
+            if (balance_plan(H, &plans[e]) == 0) state[e] = 1;
+        }
+    }
+    for (int j = 0; j < N * N; j++) H[j] = a0[j] + a1[j] / v;
+    if (!all_finite(H)) return -1;
+    if (state[e] == 1) {
+        balance_apply(H, &plans[e]);
+        return eig_balanced(H, &plans[e], w);
+    }
+    plan_t p;
+    int info = balance_plan(H, &p);
+    return info ? info : eig_balanced(H, &p, w);
+}
+
+/* eigenvalues of A0[d[k]] + A1[d[k]] / v[k] into w[k] (see affine_one) */
 void affine_eigvals_batch(long count, const double *A0, const double *A1, const long *d,
                           const double *v, plan_t *plans, int *state, double *w, int *info)
 {
-    double H[N * N];
+    for (long k = 0; k < count; k++)
+        info[k] = affine_one(d[k], v[k], A0, A1, plans, state, w + 2 * N * k);
+}
+
+/* spectral abscissa of A0[d[k]] + A1[d[k]] / v[k]: the largest real part of the eigenvalues
+   whose modulus exceeds neutral times the largest modulus (-inf if none), into g[k] */
+void affine_abscissa_batch(long count, const double *A0, const double *A1, const long *d,
+                           const double *v, plan_t *plans, int *state, double neutral,
+                           double *g, int *info)
+{
+    double w[2 * N];
     for (long k = 0; k < count; k++) {
-        const long e = d[k];
-        const double *a0 = A0 + e * N * N, *a1 = A1 + e * N * N;
-        if (state[e] == 0) {
-            int diagonal = 1;
-            for (int i = 0; i < N && diagonal; i++)
-                for (int j = 0; j < N; j++)
-                    if (i != j && a1[IDX(i, j)] != 0.0) { diagonal = 0; break; }
-            state[e] = 2;
-            if (diagonal) {
-                memcpy(H, a0, sizeof H);
-                if (balance_plan(H, &plans[e]) == 0) state[e] = 1;
-            }
+        info[k] = affine_one(d[k], v[k], A0, A1, plans, state, w);
+        double radius = 0.0, best = -INFINITY, mag[N];
+        for (int j = 0; j < N; j++) {
+            mag[j] = norm3(w[2 * j], w[2 * j + 1], 0.0);
+            radius = MAX2(radius, mag[j]);
         }
-        for (int j = 0; j < N * N; j++) H[j] = a0[j] + a1[j] / v[k];
-        plan_t p;
-        const plan_t *pp = &plans[e];
-        if (!all_finite(H)) {
-            info[k] = -1;
-            continue;
-        }
-        if (state[e] == 1) {
-            balance_apply(H, pp);
-            info[k] = 0;
-        } else {
-            info[k] = balance_plan(H, &p);
-            pp = &p;
-        }
-        if (info[k] == 0) info[k] = eig_balanced(H, pp, w + 2 * N * k);
+        for (int j = 0; j < N; j++)
+            if (mag[j] > neutral * radius) best = MAX2(best, w[2 * j]);
+        g[k] = best;
     }
 }
 """
 
 _P = ctypes.c_void_p
+_ZGETRF, _ZGETRS = scipy.linalg.lapack.zgetrf, scipy.linalg.lapack.zgetrs
 
 
 @cache
@@ -639,6 +660,8 @@ def _library(n: int):
     lib.eigvals_batch.restype = None
     lib.affine_eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.affine_eigvals_batch.restype = None
+    lib.affine_abscissa_batch.argtypes = [ctypes.c_long, *[_P] * 6, ctypes.c_double, _P, _P]
+    lib.affine_abscissa_batch.restype = None
     lib.plan_bytes.restype = ctypes.c_long
     lib.crossing_vectors.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
     lib.crossing_vectors.restype = None
@@ -724,6 +747,34 @@ class AffineEigenvalues:
                 w[bad] = np.linalg.eigvals(self.matrices(d[bad], v[bad]))
         return w
 
+    def abscissa(self, design: np.ndarray, speeds: np.ndarray, neutral: float) -> np.ndarray:
+        """Largest real part (k,) of the eigenvalues of the systems ``design`` at ``speeds``
+        whose modulus exceeds ``neutral`` times the largest (structural zeros left out;
+        -inf if none)."""
+        d = np.ascontiguousarray(design, dtype=np.int_)
+        v = np.ascontiguousarray(speeds, dtype=float)
+        k = d.size
+        if self._lib is None:
+            eigs = np.linalg.eigvals(self.matrices(d, v))
+        else:
+            g = np.empty(k, dtype=float)
+            info = np.empty(k, dtype=np.intc)
+            if k:
+                self._lib.affine_abscissa_batch(
+                    k, *self._fixed, d.ctypes.data, v.ctypes.data, *self._plan_ptrs,
+                    neutral, g.ctypes.data, info.ctypes.data,
+                )  # fmt: skip
+            if not info.any():
+                return g
+            bad = np.flatnonzero(info)
+            eigs = np.linalg.eigvals(self.matrices(d[bad], v[bad]))
+        mag = np.abs(eigs)
+        part = np.where(mag > neutral * mag.max(axis=-1, keepdims=True), eigs.real, -np.inf)
+        if self._lib is None:
+            return part.max(axis=-1)
+        g[bad] = part.max(axis=-1)
+        return g
+
     def vectors(
         self, design: np.ndarray, speeds: np.ndarray, eigenvalues: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -754,8 +805,22 @@ class AffineEigenvalues:
 def _vectors_numpy(
     A: np.ndarray, A1: np.ndarray, v: np.ndarray, lam: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:meth:`AffineEigenvalues.vectors` by numpy's batched solves."""
+    """:meth:`AffineEigenvalues.vectors` by LAPACK: ``zgetrf``/``zgetrs`` for one system,
+    numpy's batched solves for several."""
     k, n = A.shape[0], A.shape[-1]
+    if k == 1:  # one system: LAPACK's LU directly, as lu_factor/lu_solve call it
+        lam0 = complex(lam[0])
+        shift = lam0 + 1e-10 * max(abs(lam0), 1.0)
+        with np.errstate(all="ignore"):
+            lu, piv, _ = _ZGETRF(A[0] - shift * np.eye(n), overwrite_a=True)
+            ones = np.ones(n, dtype=complex)
+            x = _ZGETRS(lu, piv, ones, trans=0)[0]
+            y = _ZGETRS(lu, piv, ones, trans=2)[0]  # (A - s I)^H y = 1
+            x, y = x / np.linalg.norm(x), y / np.linalg.norm(y)
+            yx = np.vdot(y, x)
+            ok = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and abs(yx) > 0)
+            dlam = -np.vdot(y, A1[0] @ x) / (yx * v[0] ** 2)
+        return x[None], np.array([dlam]), np.array([ok])
     shift = lam + 1e-10 * np.maximum(np.abs(lam), 1.0)
     M = A - shift[:, None, None] * np.eye(n)
     rhs = np.ones((k, n, 1), dtype=complex)

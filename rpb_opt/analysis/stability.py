@@ -137,9 +137,9 @@ def spectral_abscissa(system: BogieSystem, speeds: Sequence[float] | np.ndarray)
 
 def _abscissa(solver: AffineEigenvalues, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
     """Spectral abscissa of the systems ``design`` of ``solver`` at ``speeds`` (the
-    compiled eigenvalue solver of :mod:`rpb_opt.analysis.eigvals_small`)."""
-    eigs = solver(design, speeds)
-    return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
+    compiled eigenvalue solver of :mod:`rpb_opt.analysis.eigvals_small`), structural zero
+    eigenvalues excluded as by :func:`_relevant`."""
+    return solver.abscissa(design, speeds, _NEUTRAL_REL)
 
 
 @functools.cache

@@ -94,6 +94,10 @@ RANDOM_PARAMETERS = (
 )
 
 
+def critical_abscissa(eigs):
+    return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
+
+
 def _random_systems(root, name, count, seed):
     cfg = load_bogie_config(root / "configs/bogie" / name)
     system = system_from_config(cfg)
@@ -128,6 +132,14 @@ def test_bogie_state_matrices_over_speed(root, name):
     lapack = AffineEigenvalues(A0, A1, compiled=False)
     assert not lapack.compiled and solver.compiled
     _check(lapack(d, v), got, 1e-12)
+    # the spectral abscissa with structural zeros left out, as stability._relevant does
+    ref = np.linalg.eigvals(A)
+    radius = np.abs(ref).max(axis=-1)
+    for neutral in (1e-11, 0.3):
+        expect = np.where(np.abs(ref) > neutral * radius[:, None], ref.real, -np.inf).max(-1)
+        for s in (solver, lapack):
+            assert np.allclose(s.abscissa(d, v, neutral), expect, rtol=0, atol=1e-12 * radius)
+    assert np.array_equal(solver.abscissa(d, v, 1e-11), critical_abscissa(got))
 
 
 @pytest.mark.parametrize("name", CONFIGS)
