@@ -334,16 +334,18 @@ static int hqr(double *H, int lo, int hi, double *wr, double *wi)
             int m;
             double v[3] = {0.0, 0.0, 0.0};
             for (m = i - 2; m >= l; m--) {
+                /* first column of (H - rt1)(H - rt2) at row m, scaled by 1/s against
+                   overflow (one reciprocal: the test below and the reflector built from
+                   it do not depend on its scale) */
                 double h21s = H[IDX(m + 1, m)];
                 s = fabs(H[IDX(m, m)] - rt2r) + fabs(rt2i) + fabs(h21s);
-                h21s = H[IDX(m + 1, m)] / s;
+                const double is = 1.0 / s;
+                h21s *= is;
                 v[0] = h21s * H[IDX(m, m + 1)]
-                       + (H[IDX(m, m)] - rt1r) * ((H[IDX(m, m)] - rt2r) / s)
-                       - rt1i * (rt2i / s);
+                       + (H[IDX(m, m)] - rt1r) * ((H[IDX(m, m)] - rt2r) * is)
+                       - rt1i * (rt2i * is);
                 v[1] = h21s * (H[IDX(m, m)] + H[IDX(m + 1, m + 1)] - rt1r - rt2r);
                 v[2] = h21s * H[IDX(m + 2, m + 1)];
-                s = fabs(v[0]) + fabs(v[1]) + fabs(v[2]);
-                v[0] /= s; v[1] /= s; v[2] /= s;
                 if (m == l) break;
                 double h00 = fabs(H[IDX(m, m - 1)]) * (fabs(v[1]) + fabs(v[2]));
                 double h01 = ulp * fabs(v[0])
@@ -717,9 +719,11 @@ class AffineEigenvalues:
             plans = np.zeros(self.A0.shape[0] * self._lib.plan_bytes(), dtype=np.uint8)
             self._state = np.zeros(self.A0.shape[0], dtype=np.intc)
             self._plans = plans
-            # addresses of the arrays every call passes (ctypes' .data costs ~1 us each)
+            # addresses of the arrays every call passes (ctypes' .data costs ~1 us each);
+            # the inputs and outputs of the calls in arrays kept with theirs (_inputs)
             self._fixed = (self.A0.ctypes.data, self.A1.ctypes.data)
             self._plan_ptrs = (plans.ctypes.data, self._state.ctypes.data)
+            self._size = 0
 
     @property
     def compiled(self) -> bool:
@@ -728,51 +732,59 @@ class AffineEigenvalues:
     def matrices(self, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         return self.A0[design] + self.A1[design] / speeds[:, None, None]
 
+    def _inputs(self, design, speeds, eigenvalues=None) -> int:
+        """Copy the inputs of one call into the kept arrays (grown as needed)."""
+        k = len(design)
+        if k > self._size or self._size == 0:
+            size, n = max(k, 2 * self._size, 16), self.n
+            self._d, self._v = np.empty(size, dtype=np.int_), np.empty(size)
+            self._lam, self._dlam = np.empty(size, dtype=complex), np.empty(size, dtype=complex)
+            self._w, self._x = np.empty((size, n), dtype=complex), np.empty((size, n), complex)
+            self._g, self._info = np.empty(size), np.empty(size, dtype=np.intc)
+            names = ("_d", "_v", "_lam", "_dlam", "_w", "_x", "_g", "_info")
+            self._ptr = {name: getattr(self, name).ctypes.data for name in names}
+            self._size = size
+        self._d[:k] = design
+        self._v[:k] = speeds
+        if eigenvalues is not None:
+            self._lam[:k] = eigenvalues
+        return k
+
     def __call__(self, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         """Eigenvalues (k, n) of the systems ``design`` (k,) at ``speeds`` (k,) m/s."""
-        d = np.ascontiguousarray(design, dtype=np.int_)
-        v = np.ascontiguousarray(speeds, dtype=float)
         if self._lib is None:
-            return np.linalg.eigvals(self.matrices(d, v))
-        k = d.size
-        w = np.empty((k, self.n), dtype=complex)
-        info = np.empty(k, dtype=np.intc)
-        if k:
-            self._lib.affine_eigvals_batch(
-                k, *self._fixed, d.ctypes.data, v.ctypes.data, *self._plan_ptrs,
-                w.ctypes.data, info.ctypes.data,
-            )  # fmt: skip
-            if info.any():
-                bad = np.flatnonzero(info)
-                w[bad] = np.linalg.eigvals(self.matrices(d[bad], v[bad]))
+            return np.linalg.eigvals(self.matrices(np.asarray(design), np.asarray(speeds)))
+        k, p = self._inputs(design, speeds), self._ptr
+        if k == 0:
+            return np.empty((0, self.n), dtype=complex)
+        self._lib.affine_eigvals_batch(
+            k, *self._fixed, p["_d"], p["_v"], *self._plan_ptrs, p["_w"], p["_info"]
+        )
+        w = self._w[:k].copy()
+        if self._info[:k].any():
+            bad = np.flatnonzero(self._info[:k])
+            w[bad] = np.linalg.eigvals(self.matrices(self._d[bad], self._v[bad]))
         return w
 
     def abscissa(self, design: np.ndarray, speeds: np.ndarray, neutral: float) -> np.ndarray:
         """Largest real part (k,) of the eigenvalues of the systems ``design`` at ``speeds``
         whose modulus exceeds ``neutral`` times the largest (structural zeros left out;
         -inf if none)."""
-        d = np.ascontiguousarray(design, dtype=np.int_)
-        v = np.ascontiguousarray(speeds, dtype=float)
-        k = d.size
         if self._lib is None:
-            eigs = np.linalg.eigvals(self.matrices(d, v))
-        else:
-            g = np.empty(k, dtype=float)
-            info = np.empty(k, dtype=np.intc)
-            if k:
-                self._lib.affine_abscissa_batch(
-                    k, *self._fixed, d.ctypes.data, v.ctypes.data, *self._plan_ptrs,
-                    neutral, g.ctypes.data, info.ctypes.data,
-                )  # fmt: skip
-            if not info.any():
-                return g
-            bad = np.flatnonzero(info)
-            eigs = np.linalg.eigvals(self.matrices(d[bad], v[bad]))
-        mag = np.abs(eigs)
-        part = np.where(mag > neutral * mag.max(axis=-1, keepdims=True), eigs.real, -np.inf)
-        if self._lib is None:
-            return part.max(axis=-1)
-        g[bad] = part.max(axis=-1)
+            return _abscissa(
+                np.linalg.eigvals(self.matrices(np.asarray(design), np.asarray(speeds))), neutral
+            )
+        k, p = self._inputs(design, speeds), self._ptr
+        if k == 0:
+            return np.empty(0)
+        self._lib.affine_abscissa_batch(
+            k, *self._fixed, p["_d"], p["_v"], *self._plan_ptrs, neutral, p["_g"], p["_info"]
+        )
+        g = self._g[:k].copy()
+        if self._info[:k].any():
+            bad = np.flatnonzero(self._info[:k])
+            eigs = np.linalg.eigvals(self.matrices(self._d[bad], self._v[bad]))
+            g[bad] = _abscissa(eigs, neutral)
         return g
 
     def vectors(
@@ -785,21 +797,21 @@ class AffineEigenvalues:
         ``A - s I``, ``s = lambda + 1e-10 max(|lambda|, 1)`` (never exactly singular, and
         the step still gains ``|gap| / 1e-10`` on the other eigenvectors), one LU
         factorisation with partial pivoting for both vectors."""
-        d = np.ascontiguousarray(design, dtype=np.int_)
-        v = np.ascontiguousarray(speeds, dtype=float)
-        lam = np.ascontiguousarray(eigenvalues, dtype=complex)
-        k = d.size
         if self._lib is None:
+            d, v = np.asarray(design), np.asarray(speeds, dtype=float)
+            lam = np.asarray(eigenvalues, dtype=complex)
             return _vectors_numpy(self.matrices(d, v), self.A1[d], v, lam)
-        x = np.empty((k, self.n), dtype=complex)
-        dlam = np.empty(k, dtype=complex)
-        ok = np.empty(k, dtype=np.intc)
-        if k:
-            self._lib.crossing_vectors(
-                k, *self._fixed, d.ctypes.data, v.ctypes.data, lam.ctypes.data,
-                x.ctypes.data, dlam.ctypes.data, ok.ctypes.data,
-            )  # fmt: skip
-        return x, dlam, ok.astype(bool)
+        k, p = self._inputs(design, speeds, eigenvalues), self._ptr
+        self._lib.crossing_vectors(
+            k, *self._fixed, p["_d"], p["_v"], p["_lam"], p["_x"], p["_dlam"], p["_info"]
+        )
+        return self._x[:k].copy(), self._dlam[:k].copy(), self._info[:k] != 0
+
+
+def _abscissa(eigs: np.ndarray, neutral: float) -> np.ndarray:
+    mag = np.abs(eigs)
+    part = np.where(mag > neutral * mag.max(axis=-1, keepdims=True), eigs.real, -np.inf)
+    return part.max(axis=-1)
 
 
 def _vectors_numpy(

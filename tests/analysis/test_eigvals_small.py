@@ -140,6 +140,9 @@ def test_bogie_state_matrices_over_speed(root, name):
         for s in (solver, lapack):
             assert np.allclose(s.abscissa(d, v, neutral), expect, rtol=0, atol=1e-12 * radius)
     assert np.array_equal(solver.abscissa(d, v, 1e-11), critical_abscissa(got))
+    # calls of every size on the same solver (its kept arrays grow): the same numbers
+    assert np.array_equal(solver(d[:1], v[:1]), got[:1])
+    assert solver(d[:0], v[:0]).shape == (0, A0.shape[-1]) and solver.abscissa([], [], 0).size == 0
 
 
 @pytest.mark.parametrize("name", CONFIGS)
