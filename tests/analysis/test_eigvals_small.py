@@ -78,6 +78,11 @@ def test_structured_matrices():
     bad[1, 2] = np.nan
     with pytest.raises(np.linalg.LinAlgError):
         eigvals(bad)
+    affine = AffineEigenvalues(np.stack([np.eye(4), bad]), np.zeros((2, 4, 4)))
+    assert np.allclose(affine([0], [1.0]), 1.0)
+    for call in (lambda: affine([0, 1], [1.0, 1.0]), lambda: affine.abscissa([1], [1.0], 0.0)):
+        with pytest.raises(np.linalg.LinAlgError):
+            call()
 
 
 RANDOM_PARAMETERS = (
