@@ -6,6 +6,9 @@ by a bracketed root search: a scan of ``bracket_points`` speeds finds the first 
 the spectral abscissa ``g(V) = max Re eig A(V)``; inside that bracket Newton on the real
 part of the crossing eigenvalue (:mod:`rpb_opt.analysis.crossing`) solves ``g(V) = 0``, with
 Brent's method (``scipy.optimize.brentq``, to the tolerance asked for) as the fallback.
+The eigenvalue problems of the scan and of Newton go to the compiled solver of
+:mod:`rpb_opt.analysis.eigvals_small` (LAPACK's algorithm, one call per pass for all speeds
+and designs, the balancing kept per design).
 Hunting frequency and wavelength are those of the crossing eigenvalue; the mode is named
 from its eigenvector by the kinetic-energy share of wheelsets, frame and car body (Iwnicki
 (ed.), *Handbook of Railway Vehicle Dynamics*, 2006: car-body ("primary") and bogie
