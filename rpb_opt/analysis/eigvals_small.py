@@ -471,13 +471,14 @@ static inline void cdiv(double ar, double ai, double br, double bi, double *qr, 
    pivoting, as LAPACK zgetrf/zgetrs, serves both), each normalised to unit 2-norm; then
    dlam = -y^H A1 x / (y^H x v^2), the derivative of lam with respect to v. ok[k] = 0 where
    the shifted matrix is exactly singular, the vectors are not finite or y^H x = 0. */
-void crossing_vectors(long count, const double *A0, const double *A1, const long *d,
+void crossing_vectors(long count, long nsys, const double *A0, const double *A1, const long *d,
                       const double *v, const double *lam, double *x_out, double *dlam,
                       int *ok)
 {
     double Mr[N * N], Mi[N * N], xr[N], xi[N], yr[N], yi[N];
     int piv[N];
     for (long k = 0; k < count; k++) {
+        if (d[k] < 0 || d[k] >= nsys) { ok[k] = -2; continue; }
         const double *a0 = A0 + d[k] * N * N, *a1 = A1 + d[k] * N * N, vk = v[k];
         const double lr = lam[2 * k], li = lam[2 * k + 1];
         const double sr = lr + 1e-10 * MAX2(sqrt(lr * lr + li * li), 1.0), si = li;
@@ -618,21 +619,24 @@ static int affine_one(long e, double v, const double *A0, const double *A1, plan
 }
 
 /* eigenvalues of A0[d[k]] + A1[d[k]] / v[k] into w[k] (see affine_one) */
-void affine_eigvals_batch(long count, const double *A0, const double *A1, const long *d,
-                          const double *v, plan_t *plans, int *state, double *w, int *info)
+void affine_eigvals_batch(long count, long nsys, const double *A0, const double *A1,
+                          const long *d, const double *v, plan_t *plans, int *state,
+                          double *w, int *info)
 {
     for (long k = 0; k < count; k++)
-        info[k] = affine_one(d[k], v[k], A0, A1, plans, state, w + 2 * N * k);
+        info[k] = d[k] < 0 || d[k] >= nsys
+                      ? -2 : affine_one(d[k], v[k], A0, A1, plans, state, w + 2 * N * k);
 }
 
 /* spectral abscissa of A0[d[k]] + A1[d[k]] / v[k]: the largest real part of the eigenvalues
    whose modulus exceeds neutral times the largest modulus (-inf if none), into g[k] */
-void affine_abscissa_batch(long count, const double *A0, const double *A1, const long *d,
-                           const double *v, plan_t *plans, int *state, double neutral,
-                           double *g, int *info)
+void affine_abscissa_batch(long count, long nsys, const double *A0, const double *A1,
+                           const long *d, const double *v, plan_t *plans, int *state,
+                           double neutral, double *g, int *info)
 {
     double w[2 * N];
     for (long k = 0; k < count; k++) {
+        if (d[k] < 0 || d[k] >= nsys) { info[k] = -2; g[k] = NAN; continue; }
         info[k] = affine_one(d[k], v[k], A0, A1, plans, state, w);
         double radius = 0.0, best = -INFINITY, mag[N];
         for (int j = 0; j < N; j++) {
@@ -660,12 +664,19 @@ def _library(n: int):
         return None
     lib.eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P]
     lib.eigvals_batch.restype = None
-    lib.affine_eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.affine_eigvals_batch.argtypes = [ctypes.c_long, ctypes.c_long, *[_P] * 8]
     lib.affine_eigvals_batch.restype = None
-    lib.affine_abscissa_batch.argtypes = [ctypes.c_long, *[_P] * 6, ctypes.c_double, _P, _P]
+    lib.affine_abscissa_batch.argtypes = [
+        ctypes.c_long,
+        ctypes.c_long,
+        *[_P] * 6,
+        ctypes.c_double,
+        _P,
+        _P,
+    ]
     lib.affine_abscissa_batch.restype = None
     lib.plan_bytes.restype = ctypes.c_long
-    lib.crossing_vectors.argtypes = [ctypes.c_long, _P, _P, _P, _P, _P, _P, _P, _P]
+    lib.crossing_vectors.argtypes = [ctypes.c_long, ctypes.c_long, *[_P] * 8]
     lib.crossing_vectors.restype = None
     return lib
 
@@ -721,7 +732,7 @@ class AffineEigenvalues:
             self._plans = plans
             # addresses of the arrays every call passes (ctypes' .data costs ~1 us each);
             # the inputs and outputs of the calls in arrays kept with theirs (_inputs)
-            self._fixed = (self.A0.ctypes.data, self.A1.ctypes.data)
+            self._fixed = (self.A0.shape[0], self.A0.ctypes.data, self.A1.ctypes.data)
             self._plan_ptrs = (plans.ctypes.data, self._state.ctypes.data)
             self._size = 0
 
@@ -750,6 +761,14 @@ class AffineEigenvalues:
             self._lam[:k] = eigenvalues
         return k
 
+    def _failed(self, k: int) -> np.ndarray:
+        """Indices of the matrices of the last call the compiled solver left to LAPACK;
+        IndexError for a system index out of range (checked in C)."""
+        info = self._info[:k]
+        if (info == -2).any():
+            raise IndexError(f"system index out of range 0..{self.A0.shape[0] - 1}")
+        return np.flatnonzero(info)
+
     def __call__(self, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         """Eigenvalues (k, n) of the systems ``design`` (k,) at ``speeds`` (k,) m/s."""
         if self._lib is None:
@@ -762,7 +781,7 @@ class AffineEigenvalues:
         )
         w = self._w[:k].copy()
         if self._info[:k].any():
-            bad = np.flatnonzero(self._info[:k])
+            bad = self._failed(k)
             w[bad] = np.linalg.eigvals(self.matrices(self._d[bad], self._v[bad]))
         return w
 
@@ -782,7 +801,7 @@ class AffineEigenvalues:
         )
         g = self._g[:k].copy()
         if self._info[:k].any():
-            bad = np.flatnonzero(self._info[:k])
+            bad = self._failed(k)
             eigs = np.linalg.eigvals(self.matrices(self._d[bad], self._v[bad]))
             g[bad] = _abscissa(eigs, neutral)
         return g
@@ -805,7 +824,10 @@ class AffineEigenvalues:
         self._lib.crossing_vectors(
             k, *self._fixed, p["_d"], p["_v"], p["_lam"], p["_x"], p["_dlam"], p["_info"]
         )
-        return self._x[:k].copy(), self._dlam[:k].copy(), self._info[:k] != 0
+        ok = self._info[:k]
+        if (ok == -2).any():
+            self._failed(k)
+        return self._x[:k].copy(), self._dlam[:k].copy(), ok == 1
 
 
 def _abscissa(eigs: np.ndarray, neutral: float) -> np.ndarray:

@@ -148,6 +148,14 @@ def test_bogie_state_matrices_over_speed(root, name):
     # calls of every size on the same solver (its kept arrays grow): the same numbers
     assert np.array_equal(solver(d[:1], v[:1]), got[:1])
     assert solver(d[:0], v[:0]).shape == (0, A0.shape[-1]) and solver.abscissa([], [], 0).size == 0
+    for call in (
+        solver,
+        lambda i, s: solver.abscissa(i, s, 0.0),
+        lambda i, s: solver.vectors(i, s, s),
+    ):
+        for index in (-1, len(systems)):
+            with pytest.raises(IndexError):
+                call(np.array([0, index]), np.array([10.0, 10.0]))
 
 
 @pytest.mark.parametrize("name", CONFIGS)
