@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "rpb_opt.analysis.sync": 0,
     "rpb_opt.analysis.timesim": 0,
     "rpb_opt.analysis.crossing": 0,
+    "rpb_opt.analysis.eigvals_small": 0,
     "rpb_opt.synthesis.uncertainty": 0,
     "rpb_opt.config": 1,  # the model configs (rig, bogie, ride) below the models they build
     "rpb_opt.models": 2,
