@@ -6,6 +6,9 @@ by a bracketed root search: a scan of ``bracket_points`` speeds finds the first 
 the spectral abscissa ``g(V) = max Re eig A(V)``; inside that bracket Newton on the real
 part of the crossing eigenvalue (:mod:`rpb_opt.analysis.crossing`) solves ``g(V) = 0``, with
 Brent's method (``scipy.optimize.brentq``, to the tolerance asked for) as the fallback.
+The eigenvalue problems of the scan and of Newton go to the compiled solver of
+:mod:`rpb_opt.analysis.eigvals_small` (LAPACK's algorithm, one call per pass for all speeds
+and designs, the balancing kept per design).
 Hunting frequency and wavelength are those of the crossing eigenvalue; the mode is named
 from its eigenvector by the kinetic-energy share of wheelsets, frame and car body (Iwnicki
 (ed.), *Handbook of Railway Vehicle Dynamics*, 2006: car-body ("primary") and bogie
@@ -33,6 +36,7 @@ from rpb_opt.analysis.crossing import (
     scan_brackets,
 )
 from rpb_opt.analysis.curving import steady_curving
+from rpb_opt.analysis.eigvals_small import AffineEigenvalues
 from rpb_opt.config.bogie import BogieConfig
 from rpb_opt.errors import AnalysisError
 from rpb_opt.models.bogie import BogieSystem, contact_from_config, system_from_config
@@ -131,8 +135,14 @@ def spectral_abscissa(system: BogieSystem, speeds: Sequence[float] | np.ndarray)
     if np.any(v <= 0):
         raise AnalysisError("speeds must be > 0 m/s")
     A0, A1 = system.affine_state_matrices()
-    eigs = np.linalg.eigvals(A0[None] + A1[None] / v[:, None, None])
-    return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
+    return _abscissa(AffineEigenvalues(A0[None], A1[None]), np.zeros(v.size, dtype=int), v)
+
+
+def _abscissa(solver: AffineEigenvalues, design: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+    """Spectral abscissa of the systems ``design`` of ``solver`` at ``speeds`` (the
+    compiled eigenvalue solver of :mod:`rpb_opt.analysis.eigvals_small`), structural zero
+    eigenvalues excluded as by :func:`_relevant`."""
+    return solver.abscissa(design, speeds, _NEUTRAL_REL)
 
 
 @functools.cache
@@ -222,17 +232,18 @@ def critical_speed(
     a crossing (unstable already at its lower end, or stable up to its upper end).
     """
     A0, A1 = system.affine_state_matrices()
+    solver = AffineEigenvalues(A0[None], A1[None])  # one balancing for every speed
     found: list[Crossing] = []
 
     def newton(bracket, g_bracket):  # Newton on the crossing eigenvalue (crossing.py)
-        c = newton_crossing(A0, A1, bracket, g_bracket, tol, _relevant)
+        c = newton_crossing(A0, A1, bracket, g_bracket, tol, _relevant, solver=solver)
         if c is None:
             return None
         found.append(c)
         return c.speed, c.evaluations
 
     v_c, (a, b), calls = first_crossing(
-        lambda v: spectral_abscissa(system, v),
+        lambda v: _abscissa(solver, np.zeros(len(v), dtype=int), v),
         speed_range,
         tol=tol,
         bracket_points=bracket_points,
@@ -292,16 +303,24 @@ def critical_speed_batch(
     A0 = np.stack([s.affine_state_matrices()[0] for s in systems])
     A1 = np.stack([s.affine_state_matrices()[1] for s in systems])
 
-    def abscissa(d: np.ndarray, v: np.ndarray) -> np.ndarray:
-        eigs = np.linalg.eigvals(A0[d] + A1[d] / v[:, None, None])
-        return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
-
+    solver = AffineEigenvalues(A0, A1)  # one balancing per design for every speed
     scans = scan_brackets(
-        abscissa, len(systems), speed_range, bracket_points=bracket_points, stride=stride
+        lambda d, v: _abscissa(solver, d, v),
+        len(systems),
+        speed_range,
+        bracket_points=bracket_points,
+        stride=stride,
     )
     idx = [i for i, r in enumerate(scans) if not isinstance(r, SpeedRangeError)]
     found = newton_crossings(
-        A0[idx], A1[idx], [scans[i][0] for i in idx], [scans[i][1] for i in idx], tol, _relevant
+        A0[idx],
+        A1[idx],
+        [scans[i][0] for i in idx],
+        [scans[i][1] for i in idx],
+        tol,
+        _relevant,
+        solver=solver,
+        designs=np.array(idx, dtype=int),
     )
     res: list[CriticalSpeed | SpeedRangeError] = list(scans)  # type: ignore[arg-type]
     for i, c in zip(idx, found, strict=True):
