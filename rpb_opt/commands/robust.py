@@ -162,7 +162,7 @@ class _background:
         import threading
 
         self._fn, self._args, self._value, self._error = fn, args, None, None
-        self._thread = None
+        self._thread, self._done = None, False
         if (os.cpu_count() or 1) > 1:
             self._thread = threading.Thread(target=self._run, daemon=True)
             self._thread.start()
@@ -172,15 +172,26 @@ class _background:
             self._value = self._fn(*self._args)
         except BaseException as exc:  # re-raised in the caller's thread
             self._error = exc
+        self._done = True
 
     def result(self):
-        if self._thread is None:
-            self._run()
-        else:
-            self._thread.join()
+        self.wait()
         if self._error is not None:
             raise self._error
         return self._value
+
+    def wait(self) -> None:
+        """Until it has run (its exception, if any, is kept for ``result()``)."""
+        if self._thread is None:
+            if not self._done:
+                self._run()
+        else:
+            self._thread.join()
+
+    def discard(self) -> None:
+        """Not needed after all: let a running thread finish; one not started never runs."""
+        if self._thread is not None:
+            self._thread.join()
 
 
 def _check_synth_args(args, cfg) -> None:
@@ -202,14 +213,14 @@ def _check_synth_args(args, cfg) -> None:
         )
 
 
-def _synthesise(inp, spec, info, cfg):
+def _synthesise(inp, spec, info, cfg, on_gain=None):
     from rpb_opt.synthesis import h2 as H
     from rpb_opt.synthesis import robust as R
 
     if cfg.synthesis.method == "min_norm":
         return R.synthesise(inp, spec, info)
     hs = H.H2Spec(spec.noise_weight, spec.accuracy_weight, cfg.synthesis.max_iterations)
-    return H.synthesise_h2(inp, spec, info, hs)
+    return H.synthesise_h2(inp, spec, info, hs, on_gain=on_gain)
 
 
 def run_synth(args: argparse.Namespace) -> int:
@@ -232,7 +243,15 @@ def run_synth(args: argparse.Namespace) -> int:
     # the interpreter lock; the results are the same as in sequence)
     pp_job = _background(_gain_report, inp, inp.family.pole_placement_gain(), "pole_placement",
                          cfg, not args.no_sim)  # fmt: skip
-    res = _synthesise(inp, spec, info, cfg)
+    # the synthesised gain's analyses start as soon as the gain is fixed, beside its
+    # certificates (kept only if the synthesis succeeds and returns that gain)
+    early: dict[str, Any] = {}
+
+    def start_report(K: np.ndarray) -> None:
+        early["k_e"] = K
+        early["job"] = _background(_gain_report, inp, K, "synthesised", cfg, not args.no_sim)
+
+    res = _synthesise(inp, spec, info, cfg, start_report)
     out: dict[str, Any] = {
         "config": _config_view(cfg, {**info, "n_vertices": inp.box.n_vertices}),
         "method": cfg.synthesis.method,
@@ -269,8 +288,14 @@ def run_synth(args: argparse.Namespace) -> int:
         out["compensator"] = {k: v for k, v in comp.items() if k != "setting"}
     if args.pareto:
         out["pareto"] = _pareto(args, cfg, inp, spec, info, res, comp)
+    job = early.get("job")
     if res.success:
-        out["synthesised"] = _gain_report(inp, res.k_e, "synthesised", cfg, not args.no_sim)
+        if job is not None and np.array_equal(early["k_e"], res.k_e):
+            out["synthesised"] = job.result()
+        else:
+            out["synthesised"] = _gain_report(inp, res.k_e, "synthesised", cfg, not args.no_sim)
+    elif job is not None:
+        job.discard()  # not reported: the synthesis did not succeed
     out["pole_placement"] = pp_job.result()
     if res.success and args.out:
         write_gain(args.out, res, spec)

@@ -48,12 +48,13 @@ Monte Carlo validation reports the interior worst case next to the vertex bound)
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from rpb_opt.linalg import dlyap_doubling
+from rpb_opt.linalg import dlyap_doubling_batch, eigvals_batch
 from rpb_opt.models.statespace import StateSpace
 from rpb_opt.synthesis.certificate import Certificate, LMICheck, check_definite, combine
 from rpb_opt.synthesis.lmi import SolveInfo
@@ -244,18 +245,69 @@ def h2_loops(
     return H2Loops(noise_ch, exc_ch, loop, m, (w_u, w_e))
 
 
+class _GramianMemo:
+    """The Gramians of the last few (A, B, reg) batches, found by content (the arrays are
+    compared entry by entry): the cost at the final gain, its vertex certificate and its
+    worst-case point solve the same equations (the cost channels' A and B do not depend on
+    the weights). Bounded by bytes; thread safe."""
+
+    def __init__(self, max_bytes: int = 64 * 2**20) -> None:
+        import threading
+
+        self.max_bytes, self._lock, self._items = max_bytes, threading.Lock(), []
+
+    @staticmethod
+    def _key(A: np.ndarray, B: np.ndarray, reg: float) -> tuple:
+        return (A.shape, B.shape, float(reg), float(np.sum(A)), float(np.sum(B)))
+
+    def get(self, A: np.ndarray, B: np.ndarray, reg: float) -> np.ndarray | None:
+        key = self._key(A, B, reg)
+        with self._lock:
+            for i, (k, a, b, P) in enumerate(self._items):
+                if k == key and _same_bits(a, A) and _same_bits(b, B):
+                    self._items.append(self._items.pop(i))
+                    return P
+        return None
+
+    def put(self, A: np.ndarray, B: np.ndarray, reg: float, P: np.ndarray) -> None:
+        size = A.nbytes + B.nbytes + P.nbytes
+        if size > self.max_bytes:
+            return
+        P.setflags(write=False)
+        with self._lock:
+            self._items.append((self._key(A, B, reg), A.copy(), B.copy(), P))
+            size = lambda: sum(a.nbytes + b.nbytes + p.nbytes for _, a, b, p in self._items)  # noqa: E731
+            while size() > self.max_bytes:
+                self._items.pop(0)
+
+
+_GRAMIANS = _GramianMemo()
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal shapes, dtypes and bytes (signed zeros and NaN payloads included)."""
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
 def _gramians(A: np.ndarray, B: np.ndarray, reg: float = 0.0) -> np.ndarray:
+    """Controllability Gramians ``P = A P A^T + B B^T (+ reg I)`` of a batch (doubling, the
+    batch spread over the cores); read-only (they may be shared through the memo)."""
+    P = _GRAMIANS.get(A, B, reg)
+    if P is not None:
+        return P
     Q = B @ np.swapaxes(B, -1, -2)
     if reg:
         Q = Q + reg * np.eye(A.shape[-1])
-    return dlyap_doubling(A, Q)
+    P = dlyap_doubling_batch(A, Q)
+    _GRAMIANS.put(A, B, reg, P)
+    return P
 
 
 def h2_costs(loops: H2Loops, K: np.ndarray, radius: np.ndarray | None = None) -> np.ndarray:
     """Exact cost J(K, theta) per plant (discrete Lyapunov, doubling); inf where the
     sampled loop is not stable. ``radius``: the spectral radii, when the caller has them."""
     A = loops.full.at(K)[0]
-    rho = np.abs(np.linalg.eigvals(A)).max(-1) if radius is None else np.asarray(radius)
+    rho = np.abs(eigvals_batch(A)).max(-1) if radius is None else np.asarray(radius)
     J = np.full(A.shape[0], np.inf)
     st = rho < 1
     if not st.any():
@@ -545,12 +597,12 @@ class _Setting:
         """Continuous spectral abscissa and sampled spectral radius at the plants ``sl``."""
         f = self.loop
         Ad = f.A0[sl] + f.Lb[sl] @ np.asarray(K, float) @ f.Rc[sl]
-        rs = np.abs(np.linalg.eigvals(Ad)).max(-1)
+        rs = np.abs(eigvals_batch(Ad)).max(-1)
         ac = np.full_like(rs, -np.inf)
         if self.cont_check:
             Bk, Ck = self.cont_factors
             Ac = self.affC.continuous.A0[sl] + Bk[sl] @ np.asarray(K, float) @ Ck[sl]
-            ac = np.linalg.eigvals(Ac).real.max(-1)
+            ac = eigvals_batch(Ac).real.max(-1)
         if isinstance(sl, slice) and sl.start in (0, None):
             self._watch_worst(ac[: self.nV], rs[: self.nV])
         return ac, rs
@@ -588,7 +640,7 @@ class _Setting:
         (rejects most candidates before the continuous loop and the interior plants)."""
         if self.rejects(K, sampled_only=True):
             return False
-        rs = np.abs(np.linalg.eigvals(self.loop.subset(np.arange(self.nV)).at(K)[0])).max(-1)
+        rs = np.abs(eigvals_batch(self.loop.subset(np.arange(self.nV)).at(K)[0])).max(-1)
         ok = rs < np.exp(-self.spec.full_loop_decay * self.affC.dt)
         if not np.all(ok):  # watch the vertex that failed, too
             w = self.__dict__.get("_watch", np.zeros(0, int))
@@ -642,7 +694,7 @@ def _vertex_certificate(
     cert = Certificate("h2_vertices", "lyapunov_equation", "numpy", 0.0)
     N = loops.full.A0.shape[0]
     bound = np.zeros(N)
-    rho = np.abs(np.linalg.eigvals(loops.full.at(K)[0])).max(-1)
+    rho = np.abs(eigvals_batch(loops.full.at(K)[0])).max(-1)
     if np.any(rho >= 1):  # no Lyapunov matrix exists: the certificate fails
         for v in np.where(rho >= 1)[0]:
             cert.checks.append(LMICheck(f"h2_stable[{v}]", "pos", 1.0 - float(rho[v]), 1.0))
@@ -661,7 +713,7 @@ def _vertex_certificate(
         T = d[:, :, None] * np.linalg.cholesky(0.5 * (P1 + np.swapaxes(P1, -1, -2)))
         Ti = np.linalg.inv(T)
         At, Bt, Ct = Ti @ A @ T, Ti @ B, C @ T
-        P = dlyap_doubling(At, Bt @ np.swapaxes(Bt, -1, -2) + reg * np.eye(n))
+        P = dlyap_doubling_batch(At, Bt @ np.swapaxes(Bt, -1, -2) + reg * np.eye(n))
         P = 0.5 * (P + np.swapaxes(P, -1, -2))
         R = P - At @ P @ np.swapaxes(At, -1, -2) - Bt @ np.swapaxes(Bt, -1, -2)
         nP = np.linalg.norm(P, 2, axis=(-2, -1))
@@ -725,8 +777,11 @@ def synthesise_h2(
     h2: H2Spec | None = None,
     K0: np.ndarray | None = None,
     st: _Setting | None = None,
+    on_gain: Callable[[np.ndarray], Any] | None = None,
 ) -> H2Result:
-    """Iterated extended-LMI H2 synthesis (module docstring) at the weights of ``h2``."""
+    """Iterated extended-LMI H2 synthesis (module docstring) at the weights of ``h2``.
+    ``on_gain``: called with (a copy of) the resulting gain as soon as it is fixed, before
+    its certificates are computed (e.g. to start its analyses beside them)."""
     t_start = time.perf_counter()
     h2 = h2 or H2Spec(spec.noise_weight, spec.accuracy_weight)
     st = st or setting(inp, spec)
@@ -859,6 +914,8 @@ def synthesise_h2(
                 K, jmax = c.K.copy(), c.objective
                 break
         ok, ac, rs = st.accept(K)
+    if on_gain is not None:
+        on_gain(K.copy())
     vcert, vbound = _vertex_certificate(L, K, h2.regularisation)
     if st.cont_check:
         full = full_loop_certificate(st.affC.subset(np.arange(st.nV)), K, spec.full_loop_decay)
@@ -893,7 +950,7 @@ def channel_variances(loops: H2Loops, K: np.ndarray) -> tuple[np.ndarray, np.nda
     sampled loop is unstable. ``loops`` must carry the weights (1, 1)."""
     m = loops.m
     A = loops.full.at(K)[0]
-    st = np.abs(np.linalg.eigvals(A)).max(-1) < 1
+    st = np.abs(eigvals_batch(A)).max(-1) < 1
     N = A.shape[0]
     vu, ve = np.full((N, m), np.nan), np.full((N, m), np.nan)
     if not st.any():

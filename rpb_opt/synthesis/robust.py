@@ -39,7 +39,7 @@ import scipy.linalg
 from rpb_opt.analysis.excitation import excitation_filter, white_noise
 from rpb_opt.analysis.sync import sync_metrics
 from rpb_opt.analysis.timesim import simulate_discrete
-from rpb_opt.analysis.variance import output_rms, series_input
+from rpb_opt.analysis.variance import series_input
 from rpb_opt.controllers.dss import (
     LoopParts,
     assemble_loop,
@@ -54,6 +54,7 @@ from rpb_opt.controllers.family import (  # noqa: F401  (re-exported)
     broadcast,
 )
 from rpb_opt.families.rig import RigLoopFamily  # noqa: F401  (re-exported)
+from rpb_opt.linalg import dlyap_doubling_batch, eigvals_batch
 from rpb_opt.models.rig import PARAM_NAMES, param_vector
 from rpb_opt.models.statespace import StateSpace
 from rpb_opt.synthesis.certificate import (
@@ -222,8 +223,8 @@ class AffineLoops:
 
     def margins(self, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Largest real part of the continuous loop and spectral radius of the sampled loop."""
-        ac = np.linalg.eigvals(self.continuous.A(K)).real.max(axis=-1)
-        rs = np.abs(np.linalg.eigvals(self.sampled.A(K))).max(axis=-1)
+        ac = eigvals_batch(self.continuous.A(K)).real.max(axis=-1)
+        rs = np.abs(eigvals_batch(self.sampled.A(K))).max(axis=-1)
         return ac, rs
 
     def subset(self, idx: np.ndarray) -> AffineLoops:
@@ -313,6 +314,16 @@ def noise_variances(sys: StateSpace, displacement_std: float, force_std: float) 
     return var
 
 
+def _output_rms(sys: StateSpace, input_var: np.ndarray) -> np.ndarray:
+    """:func:`rpb_opt.analysis.variance.output_rms` of a sampled system (the same
+    operations), with the batch of Lyapunov equations spread over the cores."""
+    W = np.diag(np.asarray(input_var, dtype=float))
+    Q = sys.B @ W @ np.swapaxes(sys.B, -1, -2)
+    X = dlyap_doubling_batch(sys.A, Q)
+    Y = sys.C @ X @ np.swapaxes(sys.C, -1, -2) + sys.D @ W @ np.swapaxes(sys.D, -1, -2)
+    return np.sqrt(np.clip(np.diagonal(Y, axis1=-2, axis2=-1), 0.0, None))
+
+
 def loop_rms(
     samp: StateSpace,
     noise: tuple[float, float],
@@ -332,7 +343,7 @@ def loop_rms(
                      samp.inputs, samp.outputs, samp.dt)  # fmt: skip
     var = noise_variances(sub, *noise)
     if np.any(var > 0):
-        r = output_rms(sub, var)
+        r = _output_rms(sub, var)
         out["u_noise"][idx], out["e_noise"][idx] = r[:, iu], r[:, ie]
     else:
         out["u_noise"][idx] = 0.0
@@ -341,7 +352,7 @@ def loop_rms(
         aug = series_input(excitation, sub, list(excitation.outputs))
         v = np.zeros(len(aug.inputs))
         v[aug.input_index("w")[0]] = 1.0
-        r = output_rms(aug, v)
+        r = _output_rms(aug, v)
         out["e_excitation"][idx] = r[:, ie]
     return out
 
@@ -391,8 +402,8 @@ def _worst(box: UncertaintyBox, sc: Scan) -> dict:
 
 def _scan_points(family, K, box: UncertaintyBox, coords: np.ndarray) -> Scan:
     cont, samp = family.loops(K, box.params(coords))
-    ac = np.linalg.eigvals(cont.A).real.max(axis=-1)
-    rs = np.abs(np.linalg.eigvals(samp.A)).max(axis=-1)
+    ac = eigvals_batch(cont.A).real.max(axis=-1)
+    rs = np.abs(eigvals_batch(samp.A)).max(axis=-1)
     return Scan(coords, ac, rs, family.dt)
 
 
@@ -418,8 +429,8 @@ def parameter_boundaries(
     for r, (j, _side, _k) in enumerate(meta):
         P[r] = _with_value(box, j, vals[r])
     cont, samp = family.loops(K, P)
-    unstable = (np.linalg.eigvals(cont.A).real.max(-1) >= 0) | (
-        np.abs(np.linalg.eigvals(samp.A)).max(-1) >= 1
+    unstable = (eigvals_batch(cont.A).real.max(-1) >= 0) | (
+        np.abs(eigvals_batch(samp.A)).max(-1) >= 1
     )
     for par in box.parameters:
         res[par.name] = {"low": None, "high": None}
@@ -442,8 +453,8 @@ def parameter_boundaries(
             [_with_value(box, j, v) for (j, _, _, _), v in zip(brackets, mids, strict=True)]
         )
         cont, samp = family.loops(K, P)
-        un = (np.linalg.eigvals(cont.A).real.max(-1) >= 0) | (
-            np.abs(np.linalg.eigvals(samp.A)).max(-1) >= 1
+        un = (eigvals_batch(cont.A).real.max(-1) >= 0) | (
+            np.abs(eigvals_batch(samp.A)).max(-1) >= 1
         )
         brackets = [
             (j, sd, a, m) if u else (j, sd, m, b)
@@ -488,8 +499,8 @@ def largest_stable_box(
         b = box.scaled(s)
         cont, samp = family.loops(K, b.params(V))
         return bool(
-            np.all(np.linalg.eigvals(cont.A).real.max(-1) < -decay)
-            and np.all(np.abs(np.linalg.eigvals(samp.A)).max(-1) < rho_max)
+            np.all(eigvals_batch(cont.A).real.max(-1) < -decay)
+            and np.all(np.abs(eigvals_batch(samp.A)).max(-1) < rho_max)
         )
 
     if not ok(1e-9):
@@ -569,8 +580,8 @@ def analyse_gain(
     nom = box.nominal_coords()[None]
     coords = np.vstack([nom, V, S])
     cont, samp = fam.loops(K, box.params(coords))
-    sc = Scan(coords, np.linalg.eigvals(cont.A).real.max(-1),
-              np.abs(np.linalg.eigvals(samp.A)).max(-1), fam.dt)  # fmt: skip
+    sc = Scan(coords, eigvals_batch(cont.A).real.max(-1),
+              np.abs(eigvals_batch(samp.A)).max(-1), fam.dt)  # fmt: skip
     nV = V.shape[0]
     iv, is_ = slice(1, 1 + nV), slice(1 + nV, None)
     sub = lambda s, sl: Scan(s.coords[sl], s.max_real[sl], s.spectral_radius[sl], s.dt)  # noqa: E731
@@ -1267,8 +1278,8 @@ def monte_carlo(
             st = (ac < 0) & (rs < 1)
         else:
             cont, samp = fam.loops(K, P)
-            ac = np.linalg.eigvals(cont.A).real.max(-1)
-            rs = np.abs(np.linalg.eigvals(samp.A)).max(-1)
+            ac = eigvals_batch(cont.A).real.max(-1)
+            rs = np.abs(eigvals_batch(samp.A)).max(-1)
             st = (ac < 0) & (rs < 1)
             rms = loop_rms(samp, inp.noise, inp.excitation, st)
         res: dict[str, Any] = {
