@@ -671,7 +671,8 @@ def start_gain(st: _Setting) -> tuple[np.ndarray | None, dict]:
     fam, spec = st.inp.family, st.spec
     m = st.affC.m
     for name, K in (("k_e = 0", np.zeros((m, m))), ("pole placement", fam.pole_placement_gain())):
-        if not st.rejects(K) and st.accept(K)[0]:
+        # the vertices first: where they fail, the check plants need not be evaluated
+        if not st.rejects(K) and st.accept(K, vertices=True)[0] and st.accept(K)[0]:
             return np.asarray(K, float), {"start": name}
     sf, _ = error_lmi(fam, st.inp.box, spec)
     top = max(spec.alpha_top, spec.decay_rate * 1.0001)

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg
 
 from rpb_opt.analysis.excitation import excitation_filter, white_noise
-from rpb_opt.analysis.sync import sync_metrics
+from rpb_opt.analysis.sync import rms_error_pct
 from rpb_opt.analysis.timesim import simulate_discrete
 from rpb_opt.analysis.variance import series_input
 from rpb_opt.controllers.dss import (
@@ -1246,7 +1246,9 @@ def simulate_j2(
     for i in range(family.m):
         col = {k: aug.output_index(f"{k}[{i}]")[0] for k in ("z_N", "z_P", "e", "u")}
         zN, zP = y[skip:, col["z_N"]], y[skip:, col["z_P"]]
-        out["J2_pct"].append(sync_metrics(zN, zP, dt).J2_rms_error_pct)
+        # J2 alone: the value of sync_metrics(zN, zP, dt).J2_rms_error_pct, without the
+        # cross-correlation of J1, which is not reported here
+        out["J2_pct"].append(rms_error_pct(zN, zP))
         out["e_rms"].append(float(np.std(y[skip:, col["e"]])))
         out["u_rms"].append(float(np.std(y[skip:, col["u"]])))
     return out
