@@ -1,7 +1,8 @@
 """Robust k_e synthesis (ACTLab rig, default box): the H2 method against the minimum-norm
 method, and Clarabel against SCS.
 
-Run: ``python benchmarks/bench_robust.py [--case 1] [--repeat 5] [--h2-only] [--rpb]``, or
+Run: ``python benchmarks/bench_robust.py [--case 1] [--repeat 5] [--h2-only] [--sdp-only]
+[--rpb]``, or
 ``--against REV``: only the command ``rpb-opt robust synth`` (imports included) from this tree
 and from revision REV (git archive) alternately in fresh interpreters, with the ratio of the
 best times and the largest difference of the printed numbers.
@@ -345,6 +346,11 @@ def main() -> int:
         help="vertices of the full-loop Lyapunov SDP (0: skip; SCS needs about 1 min at 16)",
     )
     ap.add_argument("--h2-only", action="store_true", help="only the H2 part")
+    ap.add_argument(
+        "--sdp-only",
+        action="store_true",
+        help="only the repeated error-dynamics SDP (wall against the solver's own time)",
+    )
     ap.add_argument("--rpb", action="store_true", help="also the RPB (6 lines)")
     ap.add_argument(
         "--against",
@@ -358,7 +364,8 @@ def main() -> int:
         bench_cli_against(args.against, args.repeat, args.case)
         print(f"end: {_load()}")
         return 0
-    bench_h2(args.case)
+    if not args.sdp_only:
+        bench_h2(args.case)
     if args.rpb:
         bench_rpb()
     if args.h2_only:
@@ -390,6 +397,9 @@ def main() -> int:
         f"solver {s['solver_s'] / c['solver_s']:.2f}, "
         f"gain bound rel. diff {abs(s['gain_bound'] / c['gain_bound'] - 1):.2e}"
     )
+    if args.sdp_only:
+        print(f"end: {_load()}")
+        return 0
     syn = {s: bench_synth(inp, info, spec, s) for s in ("clarabel", "scs")}
     print("\nwhole synthesis (error LMI per decay rate + full-loop acceptance + certificate):")
     for r in syn.values():

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.linalg
 
@@ -79,7 +83,7 @@ def spectral_radius(A: np.ndarray) -> np.ndarray:
 # the operations of the whole-batch call, so the results are the same bit for bit.
 
 _POOL: list = []  # the worker threads' executor, created at the first use
-_POOL_LOCK = __import__("threading").Lock()
+_POOL_LOCK = threading.Lock()
 
 #: Below this many matrices a batch is not split (the hand-over costs more than it saves).
 MIN_SPLIT_BATCH = 32
@@ -87,8 +91,6 @@ MIN_SPLIT_BATCH = 32
 
 def batch_workers() -> int:
     """Threads a batch is spread over: the cores, at most 4 (this process's affinity)."""
-    import os
-
     try:
         n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -99,8 +101,6 @@ def batch_workers() -> int:
 def _executor():
     with _POOL_LOCK:
         if not _POOL:
-            from concurrent.futures import ThreadPoolExecutor
-
             _POOL.append(
                 ThreadPoolExecutor(max(1, batch_workers() - 1), thread_name_prefix="rpb-batch")
             )
@@ -108,8 +108,6 @@ def _executor():
 
 
 def _parts(N: int, min_batch: int) -> list[slice]:
-    import threading
-
     if threading.current_thread().name.startswith("rpb-batch"):  # inside a part: no nesting
         return [slice(0, N)]
     k = min(batch_workers(), N // max(min_batch, 1))

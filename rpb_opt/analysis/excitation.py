@@ -9,7 +9,6 @@ Lyapunov variance calculation, so the two describe one random process.
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from rpb_opt.linalg import dlyap_doubling
 from rpb_opt.models.statespace import StateSpace
@@ -17,6 +16,8 @@ from rpb_opt.models.statespace import StateSpace
 
 def sos_to_ss(sos: np.ndarray, dt: float | None) -> StateSpace:
     """Series connection of second-order sections as one state-space system."""
+    import scipy.signal  # (~0.5 s with scipy.stats: only where a filter is designed)
+
     A = np.zeros((0, 0))
     B = np.zeros((0, 1))
     C = np.zeros((1, 0))
@@ -56,6 +57,8 @@ def excitation_filter(
     band_hz: tuple[float, float], order: int, rms: float, dt: float
 ) -> StateSpace:
     """Discrete filter from unit-variance white noise w[k] to r'[k] with RMS ``rms``."""
+    import scipy.signal
+
     sos = scipy.signal.butter(order, band_hz, btype="bandpass", fs=1.0 / dt, output="sos")
     f = input_normal(sos_to_ss(sos, dt))
     k = rms / _rms(f)
@@ -68,6 +71,8 @@ def displacement_and_velocity_filters(
     """The velocity filter of :func:`excitation_filter` and the filter of its exactly
     integrated displacement, y[k+1] = y[k] + dt v[k]: dt/(z - 1) times the band-pass, whose
     zero at z = 1 cancels the integrator's pole (so the displacement is stationary)."""
+    import scipy.signal
+
     v = excitation_filter(band_hz, order, rms_velocity, dt)
     sos = scipy.signal.butter(order, band_hz, btype="bandpass", fs=1.0 / dt, output="sos")
     scale = rms_velocity / _rms(input_normal(sos_to_ss(sos, dt)))

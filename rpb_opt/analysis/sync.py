@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import scipy.signal
 
 
 @dataclass(frozen=True)
@@ -34,6 +33,8 @@ def lagged_correlation(
     samples only). Unlike the raw cross-correlation, whose sum over ``N - |k|`` samples tapers
     towards large lags and so pulls its peak towards lag 0, the coefficient has no bias
     towards any lag. Returns (lags, coefficients); FFT correlation plus cumulative sums."""
+    import scipy.signal  # (~0.5 s with scipy.stats: only where it is used)
+
     x = np.asarray(reference, float)
     y = np.asarray(measured, float)
     nx, ny = len(x), len(y)
@@ -92,6 +93,8 @@ def sync_metrics(z_N: np.ndarray, z_P: np.ndarray, dt: float) -> SyncMetrics:
 
 def psd(x: np.ndarray, dt: float, seg_s: float = 20.0) -> tuple[np.ndarray, np.ndarray]:
     """One-sided Welch PSD (Hann window, 50 % overlap)."""
+    import scipy.signal
+
     nper = min(len(x), int(round(seg_s / dt)))
     return scipy.signal.welch(x, fs=1.0 / dt, nperseg=nper, axis=0)
 
@@ -120,6 +123,8 @@ def spurious_peaks(
     than ``-min_level_db`` below the mean in-band level and, if a ``reference`` PSD (e.g. of
     the emulated system under the same excitation) is given, exceeds it by ``min_excess_db``.
     """
+    import scipy.signal
+
     inband = (f >= band_hz[0]) & (f <= band_hz[1])
     base = np.mean(p[inband]) if np.any(inband) else np.max(p)
     db = 10 * np.log10(np.maximum(p, 1e-300) / base)

@@ -47,6 +47,7 @@ Monte Carlo validation reports the interior worst case next to the vertex bound)
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -252,8 +253,6 @@ class _GramianMemo:
     the weights). Bounded by bytes; thread safe."""
 
     def __init__(self, max_bytes: int = 64 * 2**20) -> None:
-        import threading
-
         self.max_bytes, self._lock, self._items = max_bytes, threading.Lock(), []
 
     @staticmethod

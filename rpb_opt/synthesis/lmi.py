@@ -32,11 +32,23 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
 from rpb_opt.synthesis.certificate import Certificate, LMICheck, check_definite, sym
+
+
+class _Cvxpy:
+    """cvxpy, imported at the first use of one of its names (with scipy.stats it takes
+    about 0.5 s; a synthesis whose start gain needs no LMI never imports it)."""
+
+    def __getattr__(self, name: str):
+        import cvxpy
+
+        return getattr(cvxpy, name)
+
+
+cp = _Cvxpy()
 
 SOLVERS = ("clarabel", "scs")
 
@@ -156,15 +168,22 @@ class Region:
     def lmi(self, AX, X):
         """M_D(A, X) = L (x) X + M (x) AX + M^T (x) (AX)^T for numpy arrays or cvxpy expressions."""
         if isinstance(AX, np.ndarray) and isinstance(X, np.ndarray):
-            return np.kron(self.L, X) + np.kron(self.M, AX) + np.kron(self.M.T, AX.T)
+            # block (i, j) = L_ij X + M_ij AX + M_ji AX^T: the entries of the three Kronecker
+            # products and their sum, in the same order (np.kron is slow on small blocks)
+            L, M, AXT, k = self.L, self.M, AX.T, self.L.shape[0]
+            return np.block(
+                [[L[i, j] * X + M[i, j] * AX + M[j, i] * AXT for j in range(k)] for i in range(k)]
+            )
         return cp.kron(self.L, X) + cp.kron(self.M, AX) + cp.kron(self.M.T, AX.T)
 
 
 def eigenvalue_checks(name: str, eigs: np.ndarray, region: Region, tol: float) -> LMICheck:
     """Independent check that eigenvalues lie in a region: the worst f_D(z) over them."""
     worst, worst_norm = -np.inf, 1.0
-    for z in np.ravel(eigs):
-        ev = np.linalg.eigvalsh(region.characteristic(z))
+    zs = np.ravel(eigs)
+    # f_D(z) of every eigenvalue at once (the same entries), one batched eigvalsh
+    F = region.L + region.M * zs[:, None, None] + region.M.T * np.conj(zs)[:, None, None]
+    for ev in np.linalg.eigvalsh(F) if zs.size else ():
         if ev[-1] > worst:
             worst, worst_norm = float(ev[-1]), float(max(np.max(np.abs(ev)), 1e-300))
     return LMICheck(name, "neg", worst, worst_norm, tol)
@@ -367,18 +386,15 @@ class PolytopicStateFeedback:
         for v, (A, B) in enumerate(zip(self.As, self.Bs, strict=True)):
             Acl = A + B @ Kbar
             AX = Acl @ X
+            eig = np.linalg.eigvals(Acl)  # once for every region's check
             if self.with_decay:
                 cert.checks.append(check_definite(f"decay[{v}]", _he(AX) + 2 * a * X, "neg"))
                 cert.checks.append(
-                    eigenvalue_checks(
-                        f"eig_decay[{v}]", np.linalg.eigvals(Acl), Region.halfplane(a), 0
-                    )
+                    eigenvalue_checks(f"eig_decay[{v}]", eig, Region.halfplane(a), 0)
                 )
             for r in self.rs:
                 cert.checks.append(check_definite(f"{r.name}[{v}]", r.lmi(AX, X), "neg"))
-                cert.checks.append(
-                    eigenvalue_checks(f"eig_{r.name}[{v}]", np.linalg.eigvals(Acl), r, 0)
-                )
+                cert.checks.append(eigenvalue_checks(f"eig_{r.name}[{v}]", eig, r, 0))
         # gain bound: ||W^1/2 Kbar X^1/2||_F^2 <= tr(W Z); X >= I then bounds ||W^1/2 Kbar||_F
         trWZ = float(np.trace(self.W @ Z))
         actual = float(np.trace(self.W @ Kbar @ X @ Kbar.T))

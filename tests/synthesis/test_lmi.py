@@ -300,3 +300,24 @@ def test_certificate_never_ok_when_inaccurate_or_failed():
     # a solution with a violated LMI: min eig of a negative-definite claim is rebuilt in numpy
     S = np.array([[-1.0, 2.0], [2.0, -1.0]])  # eigenvalues -3, 1
     assert check_definite("S", S, "neg").extreme == pytest.approx(1.0)
+
+
+def test_numpy_region_lmi_and_eigenvalue_check_equal_their_definitions():
+    """The blockwise M_D(A, X) equals L (x) X + M (x) AX + M^T (x) AX^T (np.kron) bit for
+    bit, and the batched eigenvalue check equals the worst f_D(z) taken one z at a time."""
+    rng = np.random.default_rng(7)
+    for r in (lmi.Region.halfplane(3.0), lmi.Region.disk(2.0, 0.5), lmi.Region.sector(60.0)):
+        for n in (1, 2, 5):
+            X, AX = rng.standard_normal((n, n)), rng.standard_normal((n, n))
+            want = np.kron(r.L, X) + np.kron(r.M, AX) + np.kron(r.M.T, AX.T)
+            assert r.lmi(AX, X).tobytes() == want.tobytes()
+            for eigs in (np.linalg.eigvals(rng.standard_normal((n, n))), -rng.random(n)):
+                worst, norm = -np.inf, 1.0
+                for z in np.ravel(eigs):
+                    ev = np.linalg.eigvalsh(r.characteristic(z))
+                    if ev[-1] > worst:
+                        worst, norm = float(ev[-1]), float(max(np.max(np.abs(ev)), 1e-300))
+                c = lmi.eigenvalue_checks("e", eigs, r, 0.0)
+                assert (c.extreme, c.norm) == (worst, norm)
+                assert c.ok == r.contains(eigs)
+    assert lmi.eigenvalue_checks("none", np.zeros(0), lmi.Region.disk(1.0), 0.0).extreme == -np.inf
