@@ -98,6 +98,17 @@ def batch_workers() -> int:
     return max(1, min(n, 4))
 
 
+def _forget_pool_in_child() -> None:
+    """A forked child has none of the parent's threads: it starts its own executor."""
+    global _POOL_LOCK
+    _POOL.clear()
+    _POOL_LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
 def _executor():
     with _POOL_LOCK:
         if not _POOL:

@@ -154,3 +154,24 @@ def test_synth_with_threads_prints_what_the_sequential_run_prints(tmp_path, caps
     sequential = json.loads(capsys.readouterr().out)
     assert list(threaded) == list(sequential)  # key order included
     assert _numbers(threaded) == _numbers(sequential)
+
+
+def _child_batches(q) -> None:
+    A, Q = _batch(100, 6, 9)
+    q.put(LA.dlyap_doubling_batch(A, Q).tobytes() == LA.dlyap_doubling(A, Q).tobytes())
+
+
+def test_a_forked_child_runs_its_own_threads(monkeypatch):
+    """After a fork (the local worker pool forks its workers) the parent's threads are gone:
+    the child starts its own executor instead of waiting on the parent's."""
+    import multiprocessing
+
+    monkeypatch.setattr(LA, "batch_workers", lambda: 2)
+    A, Q = _batch(100, 6, 9)
+    LA.dlyap_doubling_batch(A, Q)  # the parent's executor exists
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_child_batches, args=(q,))
+    p.start()
+    p.join(120)
+    assert p.exitcode == 0 and q.get(timeout=5)
