@@ -252,6 +252,8 @@ class _GramianMemo:
     worst-case point solve the same equations (the cost channels' A and B do not depend on
     the weights). Bounded by bytes; thread safe."""
 
+    min_batch = 64  # smaller batches (the active vertices, the Hessian's) are not kept
+
     def __init__(self, max_bytes: int = 64 * 2**20) -> None:
         self.max_bytes, self._lock, self._items = max_bytes, threading.Lock(), []
 
@@ -290,15 +292,18 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 def _gramians(A: np.ndarray, B: np.ndarray, reg: float = 0.0) -> np.ndarray:
     """Controllability Gramians ``P = A P A^T + B B^T (+ reg I)`` of a batch (doubling, the
-    batch spread over the cores); read-only (they may be shared through the memo)."""
-    P = _GRAMIANS.get(A, B, reg)
+    batch spread over the cores); those of large batches are read-only (shared through the
+    memo)."""
+    memo = A.ndim == 3 and A.shape[0] >= _GRAMIANS.min_batch  # the vertex batches
+    P = _GRAMIANS.get(A, B, reg) if memo else None
     if P is not None:
         return P
     Q = B @ np.swapaxes(B, -1, -2)
     if reg:
         Q = Q + reg * np.eye(A.shape[-1])
     P = dlyap_doubling_batch(A, Q)
-    _GRAMIANS.put(A, B, reg, P)
+    if memo:
+        _GRAMIANS.put(A, B, reg, P)
     return P
 
 

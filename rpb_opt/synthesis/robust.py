@@ -851,8 +851,9 @@ def full_loop_certificate(aff: AffineLoops, K: np.ndarray, decay: float) -> Cert
         return out
 
     N = Ac.shape[0]
-    Pc, Rc, sc = np.empty((N, nc, nc)), np.empty((N, nc, nc)), np.empty(N)
-    Pd, Rd, sd = np.empty((N, nd, nd)), np.empty((N, nd, nd)), np.empty(N)
+    Pc, Rc = np.empty((N, nc, nc)), np.empty((N, nc, nc))
+    Pd, Rd = np.empty((N, nd, nd)), np.empty((N, nd, nd))
+    a_all, D_all = np.empty((N, nc, nc)), np.empty((N, nd, nd))
     for v in range(N):  # one Lyapunov matrix per vertex (scipy); the checks batched below
         A = Tci @ Ac[v] @ Tc / w
         a = A + (decay / w) * np.eye(nc)
@@ -860,13 +861,16 @@ def full_loop_certificate(aff: AffineLoops, K: np.ndarray, decay: float) -> Cert
             P = scipy.linalg.solve_continuous_lyapunov(a.T, -np.eye(nc))
         except (np.linalg.LinAlgError, ValueError):
             P = np.full_like(A, np.nan)
-        Pc[v], Rc[v], sc[v] = P, a.T @ P + P @ a, 2.0 * float(np.linalg.norm(a, 2)) + 1.0
+        Pc[v], Rc[v], a_all[v] = P, a.T @ P + P @ a, a
         D = Tdi @ Ad[v] @ Td / r
         try:
             X = scipy.linalg.solve_discrete_lyapunov(D.T, np.eye(nd))
         except (np.linalg.LinAlgError, ValueError):
             X = np.full_like(D, np.nan)
-        Pd[v], Rd[v], sd[v] = X, D.T @ X @ D - X, float(np.linalg.norm(D, 2)) ** 2 + 1.0
+        Pd[v], Rd[v], D_all[v] = X, D.T @ X @ D - X, D
+    # the 2-norms batched (the same singular values, LAPACK's gesdd per matrix)
+    sc = 2.0 * np.linalg.norm(a_all, 2, axis=(-2, -1)) + 1.0
+    sd = np.linalg.norm(D_all, 2, axis=(-2, -1)) ** 2 + 1.0
     checks_c = lyap_checks("continuous", Pc, Rc, sc, tol_c)
     checks_d = lyap_checks("sampled", Pd, Rd, sd, tol_d)
     for c, d in zip(checks_c, checks_d, strict=True):  # per vertex: continuous, sampled
