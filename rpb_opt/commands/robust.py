@@ -154,16 +154,17 @@ def _gain_report(inp, K, name: str, cfg, simulate: bool) -> dict:
 
 
 class _background:
-    """``fn(*args)`` in a thread when the machine has a second core (else at ``result()``);
+    """``fn(*args)`` in a thread when the process has a second core (else at ``result()``);
     ``result()`` returns its value or raises its exception."""
 
     def __init__(self, fn, *args) -> None:
-        import os
         import threading
+
+        from rpb_opt import linalg
 
         self._fn, self._args, self._value, self._error = fn, args, None, None
         self._thread, self._done = None, False
-        if (os.cpu_count() or 1) > 1:
+        if linalg.batch_workers() > 1:  # the cores this process may use
             self._thread = threading.Thread(target=self._run, daemon=True)
             self._thread.start()
 

@@ -7,7 +7,6 @@ the same command run in sequence."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -148,8 +147,7 @@ def test_synth_with_threads_prints_what_the_sequential_run_prints(tmp_path, caps
     assert cli.main(argv) == 0
     threaded = json.loads(capsys.readouterr().out)
     assert threaded["success"] and threaded["synthesised"]["monte_carlo"]["n_time_simulations"]
-    monkeypatch.setattr(os, "cpu_count", lambda: 1)  # the analyses after the synthesis
-    monkeypatch.setattr(LA, "batch_workers", lambda: 1)  # and every batch whole
+    monkeypatch.setattr(LA, "batch_workers", lambda: 1)  # one core: no thread, every batch whole
     assert cli.main(argv) == 0
     sequential = json.loads(capsys.readouterr().out)
     assert list(threaded) == list(sequential)  # key order included
