@@ -248,7 +248,7 @@ def h2_loops(
 
 class _GramianMemo:
     """The Gramians of the last few (A, B, reg) batches, found by content (the arrays are
-    compared entry by entry): the cost at the final gain, its vertex certificate and its
+    compared byte for byte): the cost at the final gain, its vertex certificate and its
     worst-case point solve the same equations (the cost channels' A and B do not depend on
     the weights). Bounded by bytes; thread safe."""
 
