@@ -4,6 +4,10 @@
 const $ = (sel) => document.querySelector(sel);
 let timer = null;
 let plotKey = null;
+let asksKey = null;  // the asks last drawn: redrawn only when they change, so that an open
+                     // tell form keeps what was typed while the page polls
+let asksSeq = 0, asksDrawn = 0;  // a slow answer never overwrites a newer one
+let tellOpen = null; // {ask, row}: the open tell form's table row
 
 function token() { return sessionStorage.getItem("rpbToken"); }
 
@@ -14,7 +18,9 @@ async function api(path, opts = {}) {
   if (!r.ok) {
     let msg = r.statusText;
     try { msg = (await r.json()).error; } catch (e) { /* not JSON */ }
-    throw new Error(msg);
+    const err = new Error(msg);
+    err.status = r.status;
+    throw err;
   }
   return opts.raw ? r : r.json();
 }
@@ -42,7 +48,12 @@ async function route() {
     $("#who").textContent = me.name + (me.admin ? " (admin)" : "");
   } catch (e) { return; }
   const m = location.hash.match(/^#\/study\/([0-9a-f]+)/);
-  if (m) { plotKey = null; show("view-study"); $("#export-result").textContent = ""; studyView(m[1]); }
+  if (m) {
+    plotKey = null; asksKey = null; tellOpen = null;
+    show("view-study");
+    for (const id of ["#export-result", "#ask-result", "#ask-error", "#rig-message"]) $(id).textContent = "";
+    studyView(m[1]);
+  }
   else { show("view-list"); listView(); }
 }
 
@@ -161,14 +172,28 @@ async function measureView(id) {
   $("#measure-empty").hidden = res.measurements.length > 0;
 }
 
-async function asksView(id, s) {
+function askMetrics(a, s) {
+  // the metrics an asked set is shown (and told) with, in the study's order
+  const told = a.measurement ? a.measurement.metrics : {};
+  return s.metrics.filter((k) => (a.predicted && k in a.predicted) || k in told);
+}
+
+async function asksView(id, s, force = false) {
   // one row per asked set and metric: the model's prediction (and the corrected value of a
   // new set) while pending; after a tell the measurement and its error beside them
+  const seq = ++asksSeq;
   const res = await api("/v1/studies/" + id + "/asks");
+  if (seq < asksDrawn) return;
+  asksDrawn = seq;
+  const key = JSON.stringify([s.metrics, res.asks]);
+  if (key === asksKey && !force) return;
+  asksKey = key;
+  const focused = document.activeElement;
   const tb = $("#asks-table tbody"); tb.innerHTML = "";
+  let reopen = null;
   for (const a of res.asks) {
     const told = a.measurement ? a.measurement.metrics : {};
-    const names = s.metrics.filter((k) => (a.predicted && k in a.predicted) || k in told);
+    const names = askMetrics(a, s);
     names.forEach((k, i) => {
       const tr = document.createElement("tr");
       tr.dataset.ask = a.ask; tr.dataset.metric = k; tr.className = "ask-" + a.status;
@@ -182,10 +207,214 @@ async function asksView(id, s) {
       cell(tr, c ? fmt(c.value) + " \u00b1 " + fmt(c.std) : "-");
       const m = told[k];
       cell(tr, fmt(m ? m.measured : null)); cell(tr, fmt(m ? m.error : null)); cell(tr, fmt(m ? m.z : null));
+      const act = cell(tr, "");
+      if (i === 0 && a.status === "pending") {
+        const b = document.createElement("button");
+        b.type = "button"; b.className = "tell-button"; b.id = "tell-button-" + a.ask;
+        b.textContent = "Tell"; b.setAttribute("aria-label", "Tell the rig's measurement of ask " + a.ask);
+        b.setAttribute("aria-controls", "tell-form-" + a.ask);
+        b.addEventListener("click", () => openTell(id, a, names));
+        act.appendChild(b);
+      }
       tb.appendChild(tr);
     });
+    if (tellOpen && tellOpen.ask === a.ask && a.status === "pending" && names.length) {
+      // the same form element back under its set: what was typed stays
+      tb.appendChild(tellOpen.row); reopen = tellOpen;
+    }
   }
+  tellOpen = reopen;
+  for (const b of tb.querySelectorAll(".tell-button")) {
+    b.setAttribute("aria-expanded", String(tellOpen !== null && b.id === "tell-button-" + tellOpen.ask));
+  }
+  if (focused && focused !== document.activeElement && document.contains(focused)) focused.focus();
   $("#asks-empty").hidden = res.asks.length > 0;
+}
+
+// -- rig in the loop: ask and tell from the page ---------------------------------------------
+const NUMBER = /^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$/;
+
+class FieldError extends Error {
+  constructor(input, message) { super(message); this.input = input; }
+}
+
+function errorLine(e) {
+  // one line: the HTTP status and the server's message (or why there was no answer)
+  const msg = String(e.message || e).replace(/\s+/g, " ").trim();
+  return e.status ? "HTTP " + e.status + ": " + msg : "no answer from the server: " + msg;
+}
+
+function fieldName(input) {
+  const lab = document.querySelector('label[for="' + input.id + '"]');
+  return lab ? lab.textContent.trim() : input.name;
+}
+
+function typedNumber(input, what) {
+  // a decimal number as typed (2.1e-6); null when left empty
+  const t = input.value.trim();
+  if (t === "") return null;
+  if (!NUMBER.test(t) || !Number.isFinite(Number(t))) {
+    throw new FieldError(input, what + ' = "' + input.value + '": not a number (e.g. 0.5 or 2.1e-6)');
+  }
+  return Number(t);
+}
+
+function formNumber(input) {
+  // an <input type=number>: the browser gives "" for what is no number
+  if (input.validity.badInput) throw new FieldError(input, fieldName(input) + ": not a number");
+  if (input.value.trim() === "") throw new FieldError(input, fieldName(input) + ": missing");
+  return Number(input.value);
+}
+
+function askBody() {
+  const nIn = $("#ask-n");
+  const n = formNumber(nIn);
+  if (!Number.isInteger(n) || n < 1 || n > 20) {
+    throw new FieldError(nIn, fieldName(nIn) + " = " + nIn.value + ": a whole number from 1 to 20");
+  }
+  const body = { n, source: $("#ask-source").value };
+  if (body.source === "new") {
+    // the ranges are the API's (its 422 names the field and the bound)
+    body.exploration = formNumber($("#ask-exploration"));
+    body.budget = formNumber($("#ask-budget"));
+  }
+  return body;
+}
+
+function markInvalid(form, input) {
+  for (const el of form.querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
+  if (input) { input.setAttribute("aria-invalid", "true"); input.focus(); }
+}
+
+async function askSubmit(ev) {
+  ev.preventDefault();
+  const id = location.hash.split("/")[2];
+  const form = $("#ask-form"), out = $("#ask-error"), status = $("#ask-result"), button = $("#ask-button");
+  out.textContent = ""; status.textContent = "";
+  let body;
+  try { body = askBody(); }
+  catch (e) { out.textContent = e.message; markInvalid(form, e.input); return; }
+  markInvalid(form, null);
+  button.disabled = true;
+  status.textContent = "asking for " + body.n + " set(s)...";
+  try {
+    const res = await api("/v1/studies/" + id + "/ask", {
+      method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+    const ids = res.proposals.map((p) => p.ask).filter((a) => a !== undefined);
+    status.textContent = res.proposals.length === 0 ? "no new set found (nothing feasible and unseen)"
+      : res.proposals.length + " set(s) asked" + (ids.length ? ": ask " + ids.join(", ") : "");
+    await studyView(id);
+  } catch (e) {
+    status.textContent = "";
+    out.textContent = "Ask refused: " + errorLine(e);
+  } finally { button.disabled = false; }
+}
+
+function labelled(parent, id, text, input) {
+  const lab = document.createElement("label");
+  lab.htmlFor = id; lab.textContent = text; input.id = id;
+  parent.appendChild(lab); parent.appendChild(input);
+  return input;
+}
+
+function textInput(name, size, placeholder) {
+  const i = document.createElement("input");
+  i.type = "text"; i.name = name; i.size = size; i.autocomplete = "off";
+  if (placeholder) i.placeholder = placeholder;
+  return i;
+}
+
+function openTell(id, a, names) {
+  if (tellOpen && tellOpen.ask === a.ask) { tellOpen.row.querySelector("input").focus(); return; }
+  if (tellOpen) tellOpen.row.remove();
+  const row = document.createElement("tr");
+  row.className = "tell-row"; row.dataset.tellFor = a.ask;
+  const td = document.createElement("td"); td.colSpan = 11; row.appendChild(td);
+  const form = document.createElement("form");
+  form.id = "tell-form-" + a.ask; form.className = "tell-form"; form.noValidate = true;
+  const fs = document.createElement("fieldset"); form.appendChild(fs);
+  const leg = document.createElement("legend");
+  leg.textContent = "Rig measurement of ask " + a.ask + (a.trial !== null ? " (trial " + a.trial + ")" : " (new set)");
+  fs.appendChild(leg);
+  const inputs = [];
+  for (const k of names) {
+    const line = document.createElement("div"); line.className = "tell-metric";
+    const p = a.predicted ? a.predicted[k] : null;
+    const v = labelled(line, "tell-" + a.ask + "-" + k, k + " measured",
+                       textInput(k, 14, p === null || p === undefined ? "" : "predicted " + fmt(p)));
+    v.inputMode = "decimal";
+    const u = labelled(line, "tell-" + a.ask + "-" + k + "-u", k + " uncertainty (std, optional)",
+                       textInput(k + "-u", 12, ""));
+    u.inputMode = "decimal";
+    inputs.push([k, v, u]);
+    fs.appendChild(line);
+  }
+  const extra = document.createElement("div"); extra.className = "tell-metric";
+  const notes = labelled(extra, "tell-" + a.ask + "-notes", "notes (optional)", textInput("notes", 40, "run, operator, conditions"));
+  notes.maxLength = 10000;
+  const pkg = labelled(extra, "tell-" + a.ask + "-package", "package id (optional)", textInput("package_id", 20, "export id"));
+  pkg.maxLength = 100;
+  fs.appendChild(extra);
+  const send = document.createElement("button"); send.type = "submit"; send.textContent = "Send measurement";
+  send.id = "tell-send-" + a.ask;
+  const cancel = document.createElement("button"); cancel.type = "button"; cancel.textContent = "Cancel";
+  cancel.id = "tell-cancel-" + a.ask;
+  fs.appendChild(send); fs.appendChild(cancel);
+  const err = document.createElement("p");
+  err.className = "error tell-error"; err.id = "tell-error-" + a.ask; err.setAttribute("role", "alert");
+  form.appendChild(err);
+  td.appendChild(form);
+  const close = () => {
+    row.remove(); tellOpen = null;
+    const b = document.getElementById("tell-button-" + a.ask);
+    if (b) { b.setAttribute("aria-expanded", "false"); b.focus(); }
+  };
+  cancel.addEventListener("click", close);
+  form.addEventListener("keydown", (ev) => { if (ev.key === "Escape") close(); });
+  form.addEventListener("submit", (ev) => tellSubmit(ev, id, a, inputs, notes, pkg, form, err, send));
+  // under the set's last row
+  const rows = document.querySelectorAll('#asks-table tbody tr[data-ask="' + a.ask + '"]');
+  rows[rows.length - 1].after(row);
+  tellOpen = { ask: a.ask, row };
+  document.getElementById("tell-button-" + a.ask).setAttribute("aria-expanded", "true");
+  inputs[0][1].focus();
+}
+
+function tellBody(inputs, notes, pkg) {
+  const body = { metrics: {}, uncertainty: {} };
+  for (const [k, v, u] of inputs) {
+    const value = typedNumber(v, fieldName(v));
+    const unc = typedNumber(u, fieldName(u));
+    if (value === null && unc !== null) throw new FieldError(v, fieldName(v) + ": missing (an uncertainty is given)");
+    if (value !== null) body.metrics[k] = value;
+    if (unc !== null) body.uncertainty[k] = unc;
+  }
+  if (Object.keys(body.metrics).length === 0) throw new FieldError(inputs[0][1], "give at least one measured value");
+  if (notes.value.trim()) body.notes = notes.value.trim();
+  if (pkg.value.trim()) body.package_id = pkg.value.trim();
+  return body;
+}
+
+async function tellSubmit(ev, id, a, inputs, notes, pkg, form, err, send) {
+  ev.preventDefault();
+  err.textContent = "";
+  let body;
+  try { body = tellBody(inputs, notes, pkg); }
+  catch (e) { err.textContent = e.message; markInvalid(form, e.input); return; }
+  markInvalid(form, null);
+  send.disabled = true;
+  try {
+    // a new set's tell path, or its trial's for a set re-ranked from the study's trials
+    await api(a.tell, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
+  } catch (e) {
+    err.textContent = "Tell refused: " + errorLine(e);
+    send.disabled = false;
+    return;
+  }
+  if (tellOpen && tellOpen.row.contains(form)) { tellOpen.row.remove(); tellOpen = null; }
+  $("#rig-message").textContent = "ask " + a.ask + " told: " + Object.keys(body.metrics).join(", ");
+  $("#rig-message").focus();
+  await studyView(id);
 }
 
 async function studyView(id) {
@@ -204,6 +433,8 @@ async function studyView(id) {
   await measureView(id);
   await asksView(id, s);
   await plotsView(id, n + "-" + s.status + "-" + s.measured);
+  // one poll chain: a refresh after an ask or a tell replaces the pending poll
+  if (timer) { clearTimeout(timer); timer = null; }
   if (!["complete", "failed", "cancelled"].includes(s.status) && location.hash.includes(id)) {
     timer = setTimeout(() => studyView(id), 1500);
   }
@@ -237,5 +468,11 @@ $("#login-form").addEventListener("submit", async (ev) => {
   route();
 });
 $("#export-button").addEventListener("click", exportBest);
+$("#ask-form").addEventListener("submit", askSubmit);
+$("#ask-source").addEventListener("change", () => {
+  // exploration and the evaluation budget steer the search for new sets only
+  const fresh = $("#ask-source").value === "new";
+  $("#ask-exploration").disabled = !fresh; $("#ask-budget").disabled = !fresh;
+});
 window.addEventListener("hashchange", route);
 route();
