@@ -244,6 +244,14 @@ def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     c = cells(browser, t_aid, k0)
     assert c[2] == "told" and float(c[7]) == pytest.approx(float(v_t), rel=1e-4)
     assert float(c[8]) == pytest.approx(float(v_t) - t_ask["predicted"][k0], rel=1e-4)
-    assert browser.find_element(By.ID, f"tell-button-{listed[1]['ask']}").text == "Tell"
+    # the keyboard: Enter opens the last pending set's form, Escape closes it, focus returns
+    last = browser.find_element(By.ID, f"tell-button-{listed[1]['ask']}")
+    assert last.text == "Tell"
+    last.send_keys(Keys.ENTER)
+    wait.until(EC.visibility_of_element_located((By.ID, f"tell-form-{listed[1]['ask']}")))
+    browser.switch_to.active_element.send_keys(Keys.ESCAPE)
+    wait.until(lambda d: not d.find_elements(By.ID, f"tell-form-{listed[1]['ask']}"))
+    assert browser.switch_to.active_element.get_attribute("id") == last.get_attribute("id")
+    assert last.get_attribute("aria-expanded") == "false"
     browser.execute_script("document.getElementById('asks-heading').scrollIntoView();")
     browser.save_screenshot(str(ART / "rig_told.png"))
