@@ -227,7 +227,9 @@ async function asksView(id, s, force = false) {
   for (const b of tb.querySelectorAll(".tell-button")) {
     b.setAttribute("aria-expanded", String(tellOpen !== null && b.id === "tell-button-" + tellOpen.ask));
   }
-  if (focused && focused !== document.activeElement && document.contains(focused)) focused.focus();
+  // focus stays where it was: on the form put back, or on the redrawn button of the same id
+  const again = focused && (document.contains(focused) ? focused : focused.id && document.getElementById(focused.id));
+  if (again && again !== document.activeElement) again.focus();
   $("#asks-empty").hidden = res.asks.length > 0;
 }
 
