@@ -44,11 +44,20 @@ def test_poll_is_served_from_the_notified_cache(pg, tmp_path):
         transport = httpx.ASGITransport(BodyLimit(app, 10**6))
         async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
             hdr = {"authorization": f"Bearer {tok}"}
-            sid = (await c.post("/v1/studies", json=tiny_study(), headers=hdr)).json()["id"]
             t0 = time.monotonic()
             while not inval.listening.is_set():
                 assert time.monotonic() - t0 < 30, "the notification listener did not start"
                 await asyncio.sleep(0.05)
+            n0 = inval.notifications
+            sid = (await c.post("/v1/studies", json=tiny_study(), headers=hdr)).json()["id"]
+            # the submission's own notifications arrive asynchronously: wait for them (and
+            # for quiet), else one of them may drop the cache between the polls below
+            t0, seen, quiet = time.monotonic(), n0, time.monotonic()
+            while inval.notifications == n0 or time.monotonic() - quiet < 0.3:
+                assert time.monotonic() - t0 < 10, "the submission was not notified"
+                if inval.notifications != seen:
+                    seen, quiet = inval.notifications, time.monotonic()
+                await asyncio.sleep(0.02)
 
             async def status(headers=hdr):
                 return await c.get(f"/v1/studies/{sid}", headers=headers)
