@@ -6,6 +6,7 @@ LAPACK path."""
 
 import numpy as np
 import pytest
+from test_crossing import RANDOM_PARAMETERS  # the same random designs
 
 from rpb_opt.analysis import eigvals_small
 from rpb_opt.analysis.crossing import SpeedRangeError
@@ -83,20 +84,6 @@ def test_structured_matrices():
     for call in (lambda: affine([0, 1], [1.0, 1.0]), lambda: affine.abscissa([1], [1.0], 0.0)):
         with pytest.raises(np.linalg.LinAlgError):
             call()
-
-
-RANDOM_PARAMETERS = (
-    "primary.long_stiffness",
-    "primary.lat_stiffness",
-    "primary.long_damping",
-    "secondary.lat_stiffness",
-    "secondary.lat_damping",
-    "secondary.yaw_stiffness",
-    "yaw_damper.damping",
-    "yaw_damper.series_stiffness",
-    "frame.mass",
-    "wheel_rail.conicity",
-)
 
 
 def critical_abscissa(eigs):

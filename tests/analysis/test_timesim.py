@@ -240,9 +240,9 @@ def test_duplicated_subsystems_are_simulated_once():
     assert _lumping(P, Bp, np.zeros(k)) is None
 
 
-def test_the_rpb_loop_is_lumped(root):
-    """The nominal RPB loop (plant = design model): the plant's and the model's states and the
-    shared wheelbase delay of the roller excitation are simulated once (96 -> 72 states)."""
+def _rpb_lumped_loop(root):
+    """The nominal RPB loop at 50 km/h with its roller excitation in series, and its
+    lumped state matrix."""
     from rpb_opt.analysis.timesim import _quotient
 
     cfg = load_rpb_config(root / "configs/rpb/rpb_50kmh.yaml")
@@ -251,7 +251,13 @@ def test_the_rpb_loop_is_lumped(root):
     L = rpb_loops(setup, V)
     exc = roller_excitation(cfg, V, setup.design.value("frame.half_wheelbase"))
     aug = series_input(exc, L.sampled, list(TRACK_INPUTS))
-    Aq = _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[0]
+    return aug, _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[0]
+
+
+def test_the_rpb_loop_is_lumped(root):
+    """The nominal RPB loop (plant = design model): the plant's and the model's states and the
+    shared wheelbase delay of the roller excitation are simulated once (96 -> 72 states)."""
+    aug, Aq = _rpb_lumped_loop(root)
     assert (aug.n, Aq.shape[0]) == (96, 72)
 
 
@@ -363,15 +369,9 @@ def test_proportional_columns_of_the_dense_rows_are_factored():
 def test_the_rpb_loops_excitation_columns_are_factored(root):
     """The lumped RPB loop: the roller excitation's couplings into the plant's dense rows
     are four groups of proportional columns (one per excitation component, 34 columns)."""
-    from rpb_opt.analysis.timesim import _factor_columns, _quotient
+    from rpb_opt.analysis.timesim import _factor_columns
 
-    cfg = load_rpb_config(root / "configs/rpb/rpb_50kmh.yaml")
-    setup = rpb_setup(cfg)
-    V = cfg.speed_kmh / 3.6
-    L = rpb_loops(setup, V)
-    exc = roller_excitation(cfg, V, setup.design.value("frame.half_wheelbase"))
-    aug = series_input(exc, L.sampled, list(TRACK_INPUTS))
-    Aq = _quotient(aug.A, aug.B, aug.C, np.zeros(aug.n))[0]
+    aug, Aq = _rpb_lumped_loop(root)
     Ar, U, Vf = _factor_columns(Aq, 8)
     assert U.shape[1] == 4 and np.count_nonzero(Vf) == 34
     assert np.abs(Ar + U @ Vf - Aq).max() <= 1e-15 * np.abs(Aq).max()
