@@ -43,12 +43,18 @@ def test_newton_agrees_with_the_bracketed_search(root, name, conicity):
     assert spectral_abscissa(system, [cs.speed + 10 * tol])[0] > 0
 
 
-def test_eigenvalue_derivative_is_that_of_finite_differences(root):
+def _first_sign_change(root):
+    """rpb_default's affine state matrices, its scan speeds and abscissae, the index of the
+    first unstable scan speed, and the speed tolerance."""
     _, system, rng, tol, pts = _setup(root, CONFIGS[0])
     A0, A1 = system.affine_state_matrices()
     v = np.linspace(*rng, pts)
     g = spectral_abscissa(system, v)
-    i = int(np.nonzero(g > 0)[0][0])
+    return A0, A1, v, g, int(np.nonzero(g > 0)[0][0]), tol
+
+
+def test_eigenvalue_derivative_is_that_of_finite_differences(root):
+    A0, A1, v, g, i, tol = _first_sign_change(root)
     c = newton_crossing(A0, A1, (v[i - 1], v[i]), (g[i - 1], g[i]), tol, _relevant)
     lam = c.eigenvalue
     # the vectors are the eigenvalue's: A x = lambda x
@@ -174,11 +180,7 @@ def test_batched_critical_speeds_are_the_single_ones(root, name):
 def test_batched_newton_is_the_single_one(root):
     from rpb_opt.analysis.crossing import newton_crossings
 
-    _, system, rng, tol, pts = _setup(root, CONFIGS[0])
-    A0, A1 = system.affine_state_matrices()
-    v = np.linspace(*rng, pts)
-    g = spectral_abscissa(system, v)
-    i = int(np.nonzero(g > 0)[0][0])
+    A0, A1, v, g, i, tol = _first_sign_change(root)
     one = newton_crossing(A0, A1, (v[i - 1], v[i]), (g[i - 1], g[i]), tol, _relevant)
     both = newton_crossings(
         np.stack([A0, A0]),

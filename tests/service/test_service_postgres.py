@@ -12,16 +12,7 @@ from test_service_faults import run_faults
 
 from rpb_opt.service import queue
 from rpb_opt.service.db import jobs, make_engine, migrate, studies
-from rpb_opt.service.testing import PostgresCluster, claim_all
-
-
-@pytest.fixture(scope="module")
-def pg():
-    cluster = PostgresCluster().start()  # fails (never skips) without PostgreSQL
-    try:
-        yield cluster
-    finally:
-        cluster.stop()
+from rpb_opt.service.testing import claim_all
 
 
 def test_migrations_create_the_schema(pg):

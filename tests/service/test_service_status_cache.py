@@ -9,7 +9,6 @@ import asyncio
 import time
 
 import httpx
-import pytest
 import sqlalchemy as sa
 
 from rpb_opt.service import queue
@@ -17,16 +16,7 @@ from rpb_opt.service.app import BodyLimit, Settings, create_app
 from rpb_opt.service.auth import create_token, revoke_tokens
 from rpb_opt.service.db import make_engine, migrate, studies
 from rpb_opt.service.library import default_library
-from rpb_opt.service.testing import PostgresCluster, tiny_study
-
-
-@pytest.fixture(scope="module")
-def pg():
-    cluster = PostgresCluster().start()  # fails (never skips) without PostgreSQL
-    try:
-        yield cluster
-    finally:
-        cluster.stop()
+from rpb_opt.service.testing import tiny_study
 
 
 def test_poll_is_served_from_the_notified_cache(pg, tmp_path):
