@@ -21,6 +21,7 @@ import os
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[var] = "1"  # one core, for a per-core figure
 
+import ctypes  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -31,6 +32,7 @@ import scipy.signal  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from rpb_opt.analysis import timesim as T  # noqa: E402
 from rpb_opt.analysis.excitation import excitation_filter, white_noise  # noqa: E402
 from rpb_opt.analysis.rig import build_loops  # noqa: E402
 from rpb_opt.analysis.rpb import rpb_loops  # noqa: E402
@@ -105,6 +107,59 @@ def _output_floor(N: int, p: int) -> np.ndarray:
     return Y
 
 
+def _recursion_floors(A, B, C, D, u, x0):
+    """The default kernel's source with its outputs stored at the last sample only (what is
+    left is the state recursion, "recursion alone") and, further, with each step's state
+    read from and written to a ring of 16 states that no step writes for the next ("steps
+    independent": the same instructions without the dependence between the steps, so the
+    rate at which this machine issues them). Returns the two calls, or None."""
+    Aq, Bq, Cq, xq = _quotient(A, B, C, x0)
+    n, m, p = Aq.shape[0], Bq.shape[1], Cq.shape[0]
+    fac = T._factor_columns(Aq, 8 if T._avx512() else 4)
+    Ar, U, V = (Aq, np.zeros((n, 0)), np.zeros((0, n))) if fac is None else fac
+    masks = np.concatenate([(M != 0).ravel() for M in (Ar, Bq, Cq, D, U, V)]).tobytes()
+    key = (n, m, p, masks, T._avx512(), U.shape[1])
+    plan = T._kernel_plan(*key)
+    if plan is None:
+        return None
+    _, _, o, gathers, iV = plan
+    order, W, plans = T._kernel_cover(*key)
+    src = T._kernel_source(plans, n, m, p, W)
+    outs = "\n".join(T._store_lines(f"Y + t * {p}", "yn", p, W))
+    last = "\n".join(T._store_lines("Y", "yn", p, W))
+    assert src.count(outs) == 1
+    alone = src.replace(outs, f"        if (t == N - 1) {{\n{last}\n        }}")
+    S = (-(-n // W) + 2) * W
+    state = "\n".join(T._store_lines("x", "xn", n, W))
+    head = f"        const double *restrict ut = u + t * {m};"
+    decl = f"    double *x = xb + {W};"
+    assert alone.count(state) == 2 and alone.count(head) == 2 and alone.count(decl) == 2
+    indep = (
+        alone.replace(state, "\n".join(T._store_lines(f"xsink + (t & 15) * {S}", "xn", n, W)))
+        .replace(head, f"{head}\n        x = xsrc + (t & 15) * {S} + {W};")
+        .replace(decl, f"{decl}\n    static double xsink[16 * {S}], xsrc[16 * {S}];")
+    )
+    mats = (Ar[np.ix_(o, o)], Bq[o], Cq[:, o], D, U[o])
+    vecs = [T._vectors(M, g) for M, g in zip(mats, gathers, strict=True)]
+    vs = V[:, o][iV[:, 0], iV[:, 1]] if iV.size else np.zeros(1)
+    args = (np.ascontiguousarray(vs), np.ascontiguousarray(u), np.ascontiguousarray(xq[o]))
+    calls = []
+    for label, source in (("alone", alone), ("indep", indep)):
+        lib = T.build_library(f"timesim-floor-{label}-{n}-{m}-{p}", source, [], T._CFLAGS_KERNEL)
+        fn = lib.rpb_simulate
+        dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+        fn.argtypes = [ctypes.c_long, *[dbl] * 9]
+        fn.restype = None
+        Y = np.empty((1, p))  # the one sample stored
+
+        def call(fn=fn, Y=Y):
+            fn(u.shape[0], *vecs, *args, Y)
+            return Y
+
+        calls.append(call)
+    return calls
+
+
 def bench_one(name: str, sys_, u: np.ndarray) -> None:
     A, B, C, D = sys_.A, sys_.B, sys_.C, sys_.D
     x0 = np.zeros(sys_.n)
@@ -130,6 +185,9 @@ def bench_one(name: str, sys_, u: np.ndarray) -> None:
     }
     if Aq.shape == A.shape:
         del runs["c, not lumped"]
+    floors = _recursion_floors(A, B, C, D, u, x0)
+    if floors is not None:
+        runs["recursion alone"], runs["steps independent"] = floors
     best = {key: [np.inf, np.inf] for key in runs}
     outs = {}
     for _ in range(7):  # alternately: the machine's load changes between repeats
@@ -139,12 +197,13 @@ def bench_one(name: str, sys_, u: np.ndarray) -> None:
     for key, (w, c) in best.items():
         err = (
             ""
-            if key == "output floor"
+            if key in ("output floor", "recursion alone", "steps independent")
             else f", max rel. diff {np.max(np.abs(outs[key] - y_ref) / scale):.1e}"
         )
         print(f"  {key:22s} : wall {1e3 * w:7.1f} ms, {w_ref / w:6.1f} x dlsim; "
               f"CPU {1e3 * c:7.1f} ms, {c_ref / c:6.1f} x dlsim{err}")  # fmt: skip
-    print(f"  simulate_discrete (default) takes {auto} thread{'s' if auto > 1 else ''}")
+    print(f"  simulate_discrete (default) takes {auto} thread{'s' if auto > 1 else ''}; "
+          f"100x would need {w_ref * 10:.1f} ms wall")  # fmt: skip
     if Aq.shape != A.shape:
         print(f"  lumped: {A.shape[0]} -> {Aq.shape[0]} states, {np.count_nonzero(A)} -> "
               f"{np.count_nonzero(Aq)} nonzeros of A")  # fmt: skip

@@ -265,13 +265,16 @@ static void lanv2(double a, double b, double c, double d, double *rt1r, double *
     else { *rt1i = sqrt(fabs(b)) * sqrt(fabs(c)); *rt2i = -*rt1i; }
 }
 
+#ifndef RPB_QR_SWEEPS
+#define RPB_QR_SWEEPS 30 /* dlahqr's iteration limit: 30 max(10, n) (the tests build less) */
+#endif
 /* eigenvalues of the Hessenberg window lo..hi (Francis double shift, eigenvalues only) */
 static int hqr(double *H, int lo, int hi, double *wr, double *wi)
 {
     const double ulp = DBL_EPSILON, safmin = DBL_MIN;
     const int nh = hi - lo + 1;
     const double smlnum = safmin * ((double)nh / ulp);
-    const int itmax = 30 * (nh > 10 ? nh : 10), kexsh = 10;
+    const int itmax = RPB_QR_SWEEPS * (nh > 10 ? nh : 10), kexsh = 10;
     if (lo == hi) { wr[lo] = H[IDX(lo, lo)]; wi[lo] = 0.0; return 0; }
     for (int j = lo; j <= hi - 3; j++) { H[IDX(j + 2, j)] = 0.0; H[IDX(j + 3, j)] = 0.0; }
     if (lo <= hi - 2) H[IDX(hi, hi - 2)] = 0.0;
@@ -655,11 +658,12 @@ _ZGETRF, _ZGETRS = scipy.linalg.lapack.zgetrf, scipy.linalg.lapack.zgetrs
 
 
 @cache
-def _library(n: int):
-    """The compiled solver for n x n matrices, or None (no compiler, or n out of range)."""
+def _library(n: int, defines: tuple[str, ...] = ()):
+    """The compiled solver for n x n matrices (C ``defines`` added to its build), or None
+    (no compiler, or n out of range)."""
     if not 1 <= n <= MAX_STATES:
         return None
-    lib = build_library("eigvals_small", _SOURCE, [f"-DN={n}"], _FLAGS)
+    lib = build_library("eigvals_small", _SOURCE, [f"-DN={n}", *defines], _FLAGS)
     if lib is None:
         return None
     lib.eigvals_batch.argtypes = [ctypes.c_long, _P, _P, _P]

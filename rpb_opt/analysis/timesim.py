@@ -121,13 +121,21 @@ _THREADED_HEAD = r"""
    in (MADV_POPULATE_WRITE: writable, zeroed by the kernel, contents of pages already
    written left as they are, so no race with the recursion's stores), 2 MB at a time ahead
    of it; the outputs are written with non-temporal stores (Y 64-byte aligned). Returns 1
-   when the thread ran, 0 when it could not be started (the recursion faults its own pages),
-   -1 when it could not be joined. */
+   when the thread ran, 2 when it ran but the advice was refused (the recursion faults the
+   rest), 0 when it could not be started (the recursion faults its own pages), -1 when it
+   could not be joined. */
 #include <pthread.h>
 #include <stdint.h>
 #include <sys/mman.h>
 #ifndef MADV_POPULATE_WRITE
 #define MADV_POPULATE_WRITE 23 /* Linux >= 5.14; refused (EINVAL) before */
+#endif
+/* the advice and the thread start, as macros so that the tests can build the refusals */
+#ifndef RPB_POPULATE_ADVICE
+#define RPB_POPULATE_ADVICE MADV_POPULATE_WRITE
+#endif
+#ifndef RPB_THREAD_CREATE
+#define RPB_THREAD_CREATE(th, attr, fn, arg) pthread_create(th, attr, fn, arg)
 #endif
 #define PAGE 4096
 #define CHUNK (2u << 20)
@@ -151,14 +159,16 @@ _THREADED_HEAD = r"""
 #define STREAM(d, s) (*(d) = *(s))
 #define FENCE() ((void)0)
 #endif
-struct span { uintptr_t lo, hi; };
+struct span { uintptr_t lo, hi; int refused; };
 static void *populate(void *arg)
 {
-    const struct span *s = arg;
+    struct span *s = arg;
     for (uintptr_t a = s->lo; a < s->hi; a += CHUNK) {
         uintptr_t e = s->hi - a > CHUNK ? a + CHUNK : s->hi;
-        if (madvise((void *)a, e - a, MADV_POPULATE_WRITE) != 0)
-            break; /* refused: the recursion's stores fault the rest */
+        if (madvise((void *)a, e - a, RPB_POPULATE_ADVICE) != 0) {
+            s->refused = 1; /* the recursion's stores fault the rest */
+            break;
+        }
     }
     return 0;
 }
@@ -306,16 +316,16 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
         "int rpb_simulate_populated" + args,
         *head,
         "    struct span s = {((uintptr_t)Y + PAGE - 1) & ~(uintptr_t)(PAGE - 1),",
-        f"                     (uintptr_t)(Y + N * {p}) & ~(uintptr_t)(PAGE - 1)}};",
+        f"                     (uintptr_t)(Y + N * {p}) & ~(uintptr_t)(PAGE - 1), 0}};",
         "    pthread_t th;",
-        "    int started = s.hi > s.lo && pthread_create(&th, 0, populate, &s) == 0;",
+        "    int started = s.hi > s.lo && RPB_THREAD_CREATE(&th, 0, populate, &s) == 0;",
         f"    double stage[{8 * p}] __attribute__((aligned(64)));",
         *_step_lines(plans, n, m, p, W, stream),
         "    FENCE();",
         "    for (long t = N & ~7L; t < N; ++t)  /* the last N mod 8 samples */",
         f"        memcpy(Y + t * {p}, stage + (t & 7) * {p}, sizeof(double) * {p});",
         "    if (started && pthread_join(th, 0) != 0) return -1;",
-        "    return started;",
+        "    return started ? 1 + s.refused : 0;",
         "}",
         "",
     ]
@@ -323,18 +333,18 @@ def _kernel_source(plans, n: int, m: int, p: int, W: int) -> str:
 
 
 @cache
-def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
-    """Covers of the patterns and the compiled kernel. Of the states as given or with
-    the coupled ones last (:func:`_order`), vectors of 4 or (where ``wide``: AVX-512) 8
-    doubles, with or without diagonals, the cover with the fewest vectors, counting a
-    cover with diagonals (a read of the state across two of the previous step's stores,
-    which stalls each step) as 1.25 and a vector of 8 as 1.5 (two 8-wide loads a cycle
-    against three 4-wide): the lumped and factored RPB loop takes coupled-last, 4,
-    diagonals (257 vectors; 191 of 8 measured 10 % slower). Systems of up to ``_SMALL``
-    states (the rig's loops) take columns of 4 only: on them 8-wide vectors and diagonals
-    measured slower.
-    ``packed`` holds the patterns of A, B, C, D and, for ``k`` factored signals, of U
-    (n, k) and V (k, n) (:func:`_factor_columns`); U is covered by columns."""
+def _kernel_cover(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
+    """The states' order, the vector width W and the covers of the patterns. Of the
+    states as given or with the coupled ones last (:func:`_order`), vectors of 4 or (where
+    ``wide``: AVX-512) 8 doubles, with or without diagonals, the cover with the fewest
+    vectors, counting a cover with diagonals (a read of the state across two of the
+    previous step's stores, which stalls each step) as 1.25 and a vector of 8 as 1.5 (two
+    8-wide loads a cycle against three 4-wide): the lumped and factored RPB loop takes
+    coupled-last, 4, diagonals (257 vectors; 191 of 8 measured 10 % slower). Systems of up
+    to ``_SMALL`` states (the rig's loops) take columns of 4 only: on them 8-wide vectors
+    and diagonals measured slower. ``packed`` holds the patterns of A, B, C, D and, for
+    ``k`` factored signals, of U (n, k) and V (k, n) (:func:`_factor_columns`); U is
+    covered by columns."""
     flat = np.frombuffer(packed, dtype=bool)
     shapes = [(n, n), (n, m), (p, n), (p, m), (n, k), (k, n)]
     parts = np.split(flat, np.cumsum([a * b for a, b in shapes[:-1]]))
@@ -354,9 +364,19 @@ def _kernel_plan(n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0):
                 cost = vectors * (1.5 if W == 8 else 1.0) * (1.25 if d else 1.0)
                 if best is None or cost < best[0]:
                     best = (cost, order, W, plans)
-    _, order, W, plans = best
+    return best[1:]
+
+
+@cache
+def _kernel_plan(
+    n: int, m: int, p: int, packed: bytes, wide: bool, k: int = 0, defines: tuple[str, ...] = ()
+):
+    """The compiled kernel of :func:`_kernel_cover`'s cover (C ``defines`` added to its
+    build), the states' order and the gathers of the coefficient vectors; None without a
+    compiler."""
+    order, W, plans = _kernel_cover(n, m, p, packed, wide, k)
     src = _kernel_source(plans, n, m, p, W)
-    lib = build_library(f"timesim-{n}-{m}-{p}", src, [], _CFLAGS_KERNEL)
+    lib = build_library(f"timesim-{n}-{m}-{p}", src, list(defines), _CFLAGS_KERNEL)
     if lib is None:
         return None
     fn = lib.rpb_simulate
@@ -433,24 +453,22 @@ def _factor_columns(A: np.ndarray, W: int):
     return Ar, U, V
 
 
-def _aligned_empty(N: int, p: int) -> np.ndarray:
-    """An uninitialised (N, p) C-ordered array whose data start on a 64-byte boundary."""
-    buf = np.empty(N * p + 8)
-    off = (-buf.ctypes.data % 64) // 8
-    return buf[off : off + N * p].reshape(N, p)
-
-
-def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True):
+def _outputs_pattern(
+    A, B, C, D, u, x0, threads: int = 1, factor: bool = True, defines: tuple[str, ...] = (),
+    info: dict | None = None,
+):  # fmt: skip
     """The kernel generated for the nonzero pattern of these matrices (with the factored
     columns of :func:`_factor_columns` where ``factor``), or None. With ``threads=2`` the
     output's pages are faulted in by a second thread while the recursion runs
     (``rpb_simulate_populated``); the same sums in the same order, so the same outputs to
-    the bit."""
+    the bit. ``defines``: C macros for the kernel's build (the tests' refusals of the
+    thread and of the advice); ``info``, where given, gets ``thread_started`` and
+    ``advice_refused``."""
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     fac = _factor_columns(A, 8 if _avx512() else 4) if factor else None
     Ar, U, V = (A, np.zeros((n, 0)), np.zeros((0, n))) if fac is None else fac
     masks = np.concatenate([(M != 0).ravel() for M in (Ar, B, C, D, U, V)]).tobytes()
-    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1])
+    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1], tuple(defines))
     if plan is None:
         return None
     fn, populated, o, gathers, iV = plan
@@ -463,8 +481,11 @@ def _outputs_pattern(A, B, C, D, u, x0, threads: int = 1, factor: bool = True):
         fn(u.shape[0], *vecs, *args, Y)
         return Y
     Y = _aligned_empty(u.shape[0], p)
-    if populated(u.shape[0], *vecs, *args, Y) < 0:
+    started = populated(u.shape[0], *vecs, *args, Y)
+    if started < 0:
         raise RuntimeError("the page-faulting thread of the time simulation could not be joined")
+    if info is not None:
+        info.update(thread_started=started > 0, advice_refused=started == 2)
     return Y
 
 

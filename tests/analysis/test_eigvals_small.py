@@ -86,6 +86,44 @@ def test_structured_matrices():
             call()
 
 
+def test_matrices_whose_qr_iteration_does_not_converge_go_to_lapack(root, monkeypatch):
+    """The solver built with an iteration limit of one sweep per row (instead of 30): the
+    matrices it cannot finish are reported and solved by LAPACK, the others are its own,
+    and the bogie's solver and critical speeds give the LAPACK path's results."""
+    limited = eigvals_small._library(9, ("-DRPB_QR_SWEEPS=0",))
+    assert limited is not None
+    A = np.random.default_rng(8).standard_normal((50, 9, 9))
+    A[:5] = np.triu(A[:5])  # triangular: no sweep needed
+    w = np.empty((50, 9), dtype=complex)
+    info = np.empty(50, dtype=np.intc)
+    limited.eigvals_batch(50, A.ctypes.data, w.ctypes.data, info.ctypes.data)
+    assert np.all(info[:5] == 0) and np.all(info[5:] != 0)
+    full = eigvals(A)
+    build = eigvals_small._library
+    monkeypatch.setattr(eigvals_small, "_library", lambda n: build(n, ("-DRPB_QR_SWEEPS=0",)))
+    got = eigvals(A)
+    assert np.array_equal(got[5:], np.linalg.eigvals(A[5:]))
+    assert np.array_equal(got[:5], full[:5])
+    cfg, systems = _random_systems(root, "rpb_default.yaml", 12, 9)
+    A0 = np.stack([s.affine_state_matrices()[0] for s in systems])
+    A1 = np.stack([s.affine_state_matrices()[1] for s in systems])
+    d, v = np.repeat(np.arange(len(systems)), 5), np.tile(np.linspace(5.0, 150.0, 5), 12)
+    solver = AffineEigenvalues(A0, A1)
+    assert solver.compiled
+    lam = np.linalg.eigvals(solver.matrices(d, v))
+    assert np.array_equal(solver(d, v), lam)
+    assert np.array_equal(solver.abscissa(d, v, 1e-11), critical_abscissa(lam))
+    an = cfg.analysis
+    rng = (an.speed_range_kmh[0] * KMH, an.speed_range_kmh[1] * KMH)
+    tol = an.speed_tolerance_kmh * KMH
+    got = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    monkeypatch.setattr(eigvals_small, "COMPILED", False)
+    ref = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    for g, r in zip(got, ref, strict=True):
+        assert type(g) is type(r) and str(g) == str(r) if isinstance(r, Exception) else (
+            g.bracket == r.bracket and abs(g.speed - r.speed) <= 1e-2 * tol)  # fmt: skip
+
+
 def critical_abscissa(eigs):
     return np.where(_relevant(eigs), eigs.real, -np.inf).max(axis=-1)
 

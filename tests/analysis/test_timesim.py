@@ -328,6 +328,40 @@ def test_threaded_outputs_are_aligned_for_streaming_stores():
         assert Y.shape == (N, p) and Y.ctypes.data % 64 == 0 and Y.flags.c_contiguous
 
 
+@pytest.mark.parametrize(
+    ("define", "started", "refused"),
+    [
+        # madvise refuses the advice (EINVAL, as on Linux before 5.14): the thread stops at
+        # its first chunk and the recursion's streaming stores fault every page themselves
+        ("-DRPB_POPULATE_ADVICE=-1", True, True),
+        # the thread cannot be created (EAGAIN, as at a process limit): the recursion runs
+        # alone
+        ("-DRPB_THREAD_CREATE(th,attr,fn,arg)=11", False, False),
+    ],
+)
+def test_the_threaded_kernel_falls_back_when_the_thread_or_the_advice_is_refused(
+    define, started, refused
+):
+    """The two refusals the page-faulting thread can meet, built into the kernel: the same
+    outputs to the bit as the single-threaded kernel, and dlsim's to rounding."""
+    from rpb_opt.analysis.timesim import _outputs_pattern
+
+    rng = np.random.default_rng(5)
+    sys = _random_system(rng, 40, 3, 6)
+    u = rng.standard_normal((160_003, 3))  # 7.7 MB of outputs: more than one 2 MB chunk
+    x0 = rng.standard_normal(40)
+    ref = scipy.signal.dlsim((sys.A, sys.B, sys.C, sys.D, sys.dt), u, x0=x0)[1]
+    alone = _outputs_pattern(sys.A, sys.B, sys.C, sys.D, u, x0, threads=1)
+    info: dict = {}
+    y = _outputs_pattern(sys.A, sys.B, sys.C, sys.D, u, x0, threads=2, defines=(define,), info=info)
+    assert info == {"thread_started": started, "advice_refused": refused}
+    assert np.array_equal(y, alone)
+    assert _rel_error(y, ref) < 1e-12
+    normal: dict = {}
+    _outputs_pattern(sys.A, sys.B, sys.C, sys.D, u[:20_000], x0, threads=2, info=normal)
+    assert normal == {"thread_started": True, "advice_refused": False}
+
+
 def test_proportional_columns_of_the_dense_rows_are_factored():
     """A filter driving dense rows through one input direction (columns u v_j, rank 1, as
     the roller excitation drives the RPB plant): the group is found, U V equals the block to
