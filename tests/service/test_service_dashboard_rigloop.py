@@ -6,6 +6,7 @@ shown as one line). One screenshot per view under tests/artifacts/service/."""
 from __future__ import annotations
 
 import pytest
+from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 from selenium.webdriver.support import expected_conditions as EC
@@ -212,7 +213,7 @@ def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     assert err0 / float(u0) == pytest.approx(7.5, rel=1e-9)  # (1.3 - 1) / 0.04
     assert m["metrics"][names[1]]["z"] is None
     c = cells(browser, aid, names[0])
-    assert c[2] == "told" and c[10] == ""
+    assert c[2] == "told" and c[10] == "Tell again"
     assert float(c[7]) == pytest.approx(float(v0), rel=1e-4)
     assert float(c[8]) == pytest.approx(err0, rel=1e-4)
     assert float(c[8]) == pytest.approx(m["metrics"][names[0]]["error"], rel=1e-4)
@@ -244,6 +245,35 @@ def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     c = cells(browser, t_aid, k0)
     assert c[2] == "told" and float(c[7]) == pytest.approx(float(v_t), rel=1e-4)
     assert float(c[8]) == pytest.approx(float(v_t) - t_ask["predicted"][k0], rel=1e-4)
+    # a repeat run of the first set, told again from its row: the latest measurement is
+    # shown (a metric it leaves out shows none); the measurement table keeps both tells
+    shown = cells(browser, aid, names[0])[7]
+    browser.find_element(By.ID, f"tell-button-{aid}").click()
+    wait.until(EC.visibility_of_element_located((By.ID, f"tell-form-{aid}")))
+    legend = browser.find_element(By.CSS_SELECTOR, f"#tell-form-{aid} legend").text
+    assert legend == f"Another rig measurement of ask {aid} (new set)"
+    field = browser.find_element(By.ID, f"tell-{aid}-{names[0]}")
+    assert field.get_attribute("placeholder").endswith(f"last {shown}")
+    v2, u2 = repr(1.2 * p0), repr(0.05 * p0)
+    field.send_keys(v2)
+    browser.find_element(By.ID, f"tell-{aid}-{names[0]}-u").send_keys(u2 + Keys.ENTER)
+    wait.until(lambda d: text(d, "#rig-message") == f"ask {aid} told: {names[0]}")
+    wait.until(lambda d: not d.find_elements(By.ID, f"tell-form-{aid}"))
+    redrawn = WebDriverWait(browser, 60, 0.2, ignored_exceptions=(StaleElementReferenceException,))
+    redrawn.until(lambda d: cells(d, aid, names[1])[7] == "-")  # the latest measurement shown
+    again = api.get(f"/v1/studies/{sid}/asks").json()["asks"][0]
+    assert again["status"] == "told" and set(again["measurement"]["metrics"]) == {names[0]}
+    m2 = again["measurement"]["metrics"][names[0]]
+    assert m2["measured"] == float(v2) and m2["z"] == pytest.approx(4.0, rel=1e-9)  # 0.2 / 0.05
+    c = cells(browser, aid, names[0])
+    assert c[2] == "told" and float(c[7]) == pytest.approx(float(v2), rel=1e-4)
+    assert float(c[8]) == pytest.approx(float(v2) - p0, rel=1e-4)
+    assert float(c[9]) == pytest.approx(4.0, rel=1e-4)
+    assert cells(browser, aid, names[1])[7:10] == ["-", "-", "-"]
+    meas = [[td.text for td in r.find_elements(By.TAG_NAME, "td")]
+            for r in browser.find_elements(By.CSS_SELECTOR, "#measure-table tbody tr")]  # fmt: skip
+    assert sum(r[0] == f"ask {aid}" for r in meas) == 3
+    assert len(api.get(f"/v1/studies/{sid}/measurements").json()["measurements"]) == 3
     # the keyboard: Enter opens the last pending set's form, Escape closes it, focus returns
     last = browser.find_element(By.ID, f"tell-button-{listed[1]['ask']}")
     assert last.text == "Tell"

@@ -158,6 +158,10 @@ function sobolView(s) {
   }
 }
 
+function toldAt(t) {
+  return new Date(t * 1000).toISOString().slice(0, 16).replace("T", " ") + " UTC";
+}
+
 async function measureView(id) {
   const res = await api("/v1/studies/" + id + "/measurements");
   const tb = $("#measure-table tbody"); tb.innerHTML = "";
@@ -166,6 +170,7 @@ async function measureView(id) {
       const tr = document.createElement("tr");
       cell(tr, m.trial !== null ? m.trial : "ask " + m.ask); cell(tr, k); cell(tr, fmt(v.predicted)); cell(tr, fmt(v.measured));
       cell(tr, fmt(v.uncertainty)); cell(tr, fmt(v.error)); cell(tr, fmt(v.z)); cell(tr, m.notes || "");
+      cell(tr, m.told_by + ", " + toldAt(m.created_at));  // tells of a repeated run told apart
       tb.appendChild(tr);
     }
   }
@@ -208,17 +213,22 @@ async function asksView(id, s, force = false) {
       const m = told[k];
       cell(tr, fmt(m ? m.measured : null)); cell(tr, fmt(m ? m.error : null)); cell(tr, fmt(m ? m.z : null));
       const act = cell(tr, "");
-      if (i === 0 && a.status === "pending") {
+      if (i === 0) {
+        // a told set is told again for a repeat run: the latest measurement is the one shown
+        const again = a.status === "told";
         const b = document.createElement("button");
         b.type = "button"; b.className = "tell-button"; b.id = "tell-button-" + a.ask;
-        b.textContent = "Tell"; b.setAttribute("aria-label", "Tell the rig's measurement of ask " + a.ask);
+        b.textContent = again ? "Tell again" : "Tell";
+        b.setAttribute("aria-label", again
+          ? "Tell another measurement of ask " + a.ask + " (a repeat run; the latest is shown)"
+          : "Tell the rig's measurement of ask " + a.ask);
         b.setAttribute("aria-controls", "tell-form-" + a.ask);
         b.addEventListener("click", () => openTell(id, a, names));
         act.appendChild(b);
       }
       tb.appendChild(tr);
     });
-    if (tellOpen && tellOpen.ask === a.ask && a.status === "pending" && names.length) {
+    if (tellOpen && tellOpen.ask === a.ask && names.length) {
       // the same form element back under its set: what was typed stays
       tb.appendChild(tellOpen.row); reopen = tellOpen;
     }
@@ -336,14 +346,17 @@ function openTell(id, a, names) {
   form.id = "tell-form-" + a.ask; form.className = "tell-form"; form.noValidate = true;
   const fs = document.createElement("fieldset"); form.appendChild(fs);
   const leg = document.createElement("legend");
-  leg.textContent = "Rig measurement of ask " + a.ask + (a.trial !== null ? " (trial " + a.trial + ")" : " (new set)");
+  leg.textContent = (a.status === "told" ? "Another rig measurement of ask " : "Rig measurement of ask ") + a.ask +
+    (a.trial !== null ? " (trial " + a.trial + ")" : " (new set)");
   fs.appendChild(leg);
   const inputs = [];
   for (const k of names) {
     const line = document.createElement("div"); line.className = "tell-metric";
     const p = a.predicted ? a.predicted[k] : null;
+    const last = a.measurement && a.measurement.metrics[k];
+    const hint = [p === null || p === undefined ? "" : "predicted " + fmt(p), last ? "last " + fmt(last.measured) : ""];
     const v = labelled(line, "tell-" + a.ask + "-" + k, k + " measured",
-                       textInput(k, 14, p === null || p === undefined ? "" : "predicted " + fmt(p)));
+                       textInput(k, last ? 28 : 14, hint.filter((x) => x).join(", ")));
     v.inputMode = "decimal";
     const u = labelled(line, "tell-" + a.ask + "-" + k + "-u", k + " uncertainty (std, optional)",
                        textInput(k + "-u", 12, ""));
