@@ -86,6 +86,18 @@ def test_structured_matrices():
             call()
 
 
+def _searched_both_ways(cfg, systems, monkeypatch):
+    """The critical speeds of ``systems`` with the solver as it is, then on LAPACK (numpy),
+    and the speed tolerance."""
+    an = cfg.analysis
+    rng = (an.speed_range_kmh[0] * KMH, an.speed_range_kmh[1] * KMH)
+    tol = an.speed_tolerance_kmh * KMH
+    got = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    monkeypatch.setattr(eigvals_small, "COMPILED", False)
+    ref = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    return got, ref, tol
+
+
 def test_matrices_whose_qr_iteration_does_not_converge_go_to_lapack(root, monkeypatch):
     """The solver built with an iteration limit of one sweep per row (instead of 30): the
     matrices it cannot finish are reported and solved by LAPACK, the others are its own,
@@ -113,12 +125,7 @@ def test_matrices_whose_qr_iteration_does_not_converge_go_to_lapack(root, monkey
     lam = np.linalg.eigvals(solver.matrices(d, v))
     assert np.array_equal(solver(d, v), lam)
     assert np.array_equal(solver.abscissa(d, v, 1e-11), critical_abscissa(lam))
-    an = cfg.analysis
-    rng = (an.speed_range_kmh[0] * KMH, an.speed_range_kmh[1] * KMH)
-    tol = an.speed_tolerance_kmh * KMH
-    got = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
-    monkeypatch.setattr(eigvals_small, "COMPILED", False)
-    ref = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    got, ref, tol = _searched_both_ways(cfg, systems, monkeypatch)
     for g, r in zip(got, ref, strict=True):
         assert type(g) is type(r) and str(g) == str(r) if isinstance(r, Exception) else (
             g.bracket == r.bracket and abs(g.speed - r.speed) <= 1e-2 * tol)  # fmt: skip
@@ -224,12 +231,7 @@ def test_critical_speeds_are_those_of_the_lapack_path(root, name, monkeypatch):
     random designs: the same verdicts, messages, brackets and modes, the speed within a
     small fraction of the tolerance."""
     cfg, systems = _random_systems(root, name, 200, 41)
-    an = cfg.analysis
-    rng = (an.speed_range_kmh[0] * KMH, an.speed_range_kmh[1] * KMH)
-    tol = an.speed_tolerance_kmh * KMH
-    got = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
-    monkeypatch.setattr(eigvals_small, "COMPILED", False)
-    ref = critical_speed_batch(systems, rng, tol=tol, bracket_points=an.bracket_points)
+    got, ref, tol = _searched_both_ways(cfg, systems, monkeypatch)
     kinds = set()
     for g, r in zip(got, ref, strict=True):
         if isinstance(r, SpeedRangeError):
