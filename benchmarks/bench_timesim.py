@@ -127,16 +127,23 @@ def _recursion_floors(A, B, C, D, u, x0):
     src = T._kernel_source(plans, n, m, p, W)
     outs = "\n".join(T._store_lines(f"Y + t * {p}", "yn", p, W))
     last = "\n".join(T._store_lines("Y", "yn", p, W))
-    assert src.count(outs) == 1
+    if src.count(outs) != 1:
+        raise RuntimeError("the kernel's output stores changed: update _recursion_floors")
     alone = src.replace(outs, f"        if (t == N - 1) {{\n{last}\n        }}")
     S = (-(-n // W) + 2) * W
     state = "\n".join(T._store_lines("x", "xn", n, W))
     head = f"        const double *restrict ut = u + t * {m};"
     decl = f"    double *x = xb + {W};"
-    assert alone.count(state) == 2 and alone.count(head) == 2 and alone.count(decl) == 2
+    if not alone.count(state) == alone.count(head) == alone.count(decl) == 2:
+        raise RuntimeError("the kernel's state stores changed: update _recursion_floors")
+    # the barrier: the compiler may not assume the ring's (zero) contents
     indep = (
         alone.replace(state, "\n".join(T._store_lines(f"xsink + (t & 15) * {S}", "xn", n, W)))
-        .replace(head, f"{head}\n        x = xsrc + (t & 15) * {S} + {W};")
+        .replace(
+            head,
+            f"{head}\n        x = xsrc + (t & 15) * {S} + {W};\n"
+            '        __asm__ volatile("" : : "r"(x) : "memory");',
+        )
         .replace(decl, f"{decl}\n    static double xsink[16 * {S}], xsrc[16 * {S}];")
     )
     mats = (Ar[np.ix_(o, o)], Bq[o], Cq[:, o], D, U[o])
@@ -146,6 +153,8 @@ def _recursion_floors(A, B, C, D, u, x0):
     calls = []
     for label, source in (("alone", alone), ("indep", indep)):
         lib = T.build_library(f"timesim-floor-{label}-{n}-{m}-{p}", source, [], T._CFLAGS_KERNEL)
+        if lib is None:
+            raise RuntimeError(f"the {label} variant of the kernel did not build")
         fn = lib.rpb_simulate
         dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
         fn.argtypes = [ctypes.c_long, *[dbl] * 9]
@@ -157,6 +166,12 @@ def _recursion_floors(A, B, C, D, u, x0):
             return Y
 
         calls.append(call)
+    # what they compute: the default kernel's last output, and D u (a state that stays 0)
+    full = simulate_discrete(A, B, C, D, u, x0, method="c", threads=1)
+    if not np.array_equal(calls[0]()[0], full[-1]) or not np.allclose(
+        calls[1]()[0], D @ u[-1], rtol=1e-12, atol=0
+    ):
+        raise RuntimeError("a variant of the kernel computes something else")
     return calls
 
 

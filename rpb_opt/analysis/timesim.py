@@ -468,7 +468,8 @@ def _outputs_pattern(
     fac = _factor_columns(A, 8 if _avx512() else 4) if factor else None
     Ar, U, V = (A, np.zeros((n, 0)), np.zeros((0, n))) if fac is None else fac
     masks = np.concatenate([(M != 0).ravel() for M in (Ar, B, C, D, U, V)]).tobytes()
-    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1], tuple(defines))
+    defines = (defines,) if isinstance(defines, str) else tuple(defines)
+    plan = _kernel_plan(n, m, p, masks, _avx512(), U.shape[1], defines)
     if plan is None:
         return None
     fn, populated, o, gathers, iV = plan

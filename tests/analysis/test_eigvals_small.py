@@ -99,7 +99,7 @@ def _searched_both_ways(cfg, systems, monkeypatch):
 
 
 def test_matrices_whose_qr_iteration_does_not_converge_go_to_lapack(root, monkeypatch):
-    """The solver built with an iteration limit of one sweep per row (instead of 30): the
+    """The solver built with one QR sweep per deflation window (instead of 30 max(10, n)): the
     matrices it cannot finish are reported and solved by LAPACK, the others are its own,
     and the bogie's solver and critical speeds give the LAPACK path's results."""
     limited = eigvals_small._library(9, ("-DRPB_QR_SWEEPS=0",))

@@ -139,7 +139,7 @@ def test_dashboard_views(browser, service):
     assert float(tds[3]) == pytest.approx(1.5 * pred, rel=1e-4)
     assert float(tds[6]) == pytest.approx(5.0, rel=1e-4)  # (1.5 - 1) / 0.1
     told = api.get(f"/v1/studies/{sid}/measurements").json()["measurements"][0]
-    at = datetime.fromtimestamp(told["created_at"], timezone.utc).strftime("%Y-%m-%d %H:%M")
+    at = datetime.fromtimestamp(told["created_at"], timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
     assert told["told_by"] == "alice" and tds[8] == f"alice, {at} UTC"
     wait.until(lambda d: d.execute_script(
         "const i = document.getElementById('plot-prediction_vs_measurement');"

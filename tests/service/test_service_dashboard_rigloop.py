@@ -283,5 +283,18 @@ def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     wait.until(lambda d: not d.find_elements(By.ID, f"tell-form-{listed[1]['ask']}"))
     assert browser.switch_to.active_element.get_attribute("id") == last.get_attribute("id")
     assert last.get_attribute("aria-expanded") == "false"
+    # that set told meanwhile elsewhere (here through the API) while its form is open: the
+    # redraw closes the form and says why, and its button becomes Tell again
+    pending = listed[1]
+    last.send_keys(Keys.ENTER)
+    wait.until(EC.visibility_of_element_located((By.ID, f"tell-form-{pending['ask']}")))
+    k1 = per_ask[pending["ask"]][0]
+    api.post(pending["tell"], json={"metrics": {k1: pending["predicted"][k1]}}).raise_for_status()
+    browser.execute_script("return studyView(arguments[0]);", sid)
+    wait.until(lambda d: not d.find_elements(By.ID, f"tell-form-{pending['ask']}"))
+    closed = "its form is closed (Tell again adds a repeat run)"
+    assert text(browser, "#rig-message") == f"ask {pending['ask']} was told meanwhile: {closed}"
+    assert browser.find_element(By.ID, f"tell-button-{pending['ask']}").text == "Tell again"
+    assert cells(browser, pending["ask"], k1)[2] == "told"
     browser.execute_script("document.getElementById('asks-heading').scrollIntoView();")
     browser.save_screenshot(str(ART / "rig_told.png"))

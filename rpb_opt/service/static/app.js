@@ -159,7 +159,7 @@ function sobolView(s) {
 }
 
 function toldAt(t) {
-  return new Date(t * 1000).toISOString().slice(0, 16).replace("T", " ") + " UTC";
+  return new Date(t * 1000).toISOString().slice(0, 19).replace("T", " ") + " UTC";
 }
 
 async function measureView(id) {
@@ -195,7 +195,7 @@ async function asksView(id, s, force = false) {
   asksKey = key;
   const focused = document.activeElement;
   const tb = $("#asks-table tbody"); tb.innerHTML = "";
-  let reopen = null;
+  let reopen = null, toldMeanwhile = null;
   for (const a of res.asks) {
     const told = a.measurement ? a.measurement.metrics : {};
     const names = askMetrics(a, s);
@@ -229,11 +229,16 @@ async function asksView(id, s, force = false) {
       tb.appendChild(tr);
     });
     if (tellOpen && tellOpen.ask === a.ask && names.length) {
-      // the same form element back under its set: what was typed stays
-      tb.appendChild(tellOpen.row); reopen = tellOpen;
+      // the same form element back under its set: what was typed stays; a pending set told
+      // meanwhile (another page, `remote tell`) closes it, as a tell now adds a repeat
+      if (tellOpen.status === a.status) { tb.appendChild(tellOpen.row); reopen = tellOpen; }
+      else toldMeanwhile = a.ask;
     }
   }
   tellOpen = reopen;
+  if (toldMeanwhile !== null) {
+    $("#rig-message").textContent = "ask " + toldMeanwhile + " was told meanwhile: its form is closed (Tell again adds a repeat run)";
+  }
   for (const b of tb.querySelectorAll(".tell-button")) {
     b.setAttribute("aria-expanded", String(tellOpen !== null && b.id === "tell-button-" + tellOpen.ask));
   }
@@ -390,7 +395,7 @@ function openTell(id, a, names) {
   // under the set's last row
   const rows = document.querySelectorAll('#asks-table tbody tr[data-ask="' + a.ask + '"]');
   rows[rows.length - 1].after(row);
-  tellOpen = { ask: a.ask, row };
+  tellOpen = { ask: a.ask, status: a.status, row };
   document.getElementById("tell-button-" + a.ask).setAttribute("aria-expanded", "true");
   inputs[0][1].focus();
 }
