@@ -11,6 +11,7 @@ import io
 import json
 import os
 import secrets
+import socket
 import tarfile
 import threading
 import time
@@ -165,6 +166,12 @@ class AskBody(BaseModel):
         description="kappa of the lower confidence bound mean - kappa * std of the corrected "
         "objectives (source new): 0 exploits the corrected model, larger values prefer sets "
         "where the model error is uncertain")  # fmt: skip
+    wait: bool = Field(
+        default=True,
+        description="source new: true holds the request until the search is done and "
+        "answers the proposals; false answers 202 at once with an ask job, whose progress "
+        "(model evaluations) GET /v1/studies/{id}/ask-jobs/{job} gives and DELETE cancels",
+    )
 
 
 class ExportBody(BaseModel):
@@ -717,7 +724,9 @@ def create_app(settings: Settings) -> FastAPI:
             raise ApiError(409, f"study {study_id}: no trials yet")
         st.close()
         if body.source == "new":
-            return ask_new(study_id, row, body)
+            if body.wait:
+                return ask_new(study_id, row, body)
+            return start_ask_job(study_id, row, body, who)
         st = open_store(row)
         told = rigloop.latest_measurements(measurement_rows(study_id))
         with engine.connect() as c:
@@ -734,18 +743,20 @@ def create_app(settings: Settings) -> FastAPI:
                                                created_at=now))  # fmt: skip
         return {"id": study_id, "source": "trials", "told": len(told), "proposals": props}
 
+    def search_args(study_id: str, row: dict[str, Any], body: AskBody) -> tuple:
+        """The arguments of :func:`rigloop.propose_new_in_store` for an ask (the blocking
+        and the asynchronous ask run the same search on the same inputs)."""
+        return (rigloop.propose_new_in_store, str(data / row["store"]),
+                measurement_rows(study_id), asked_points(study_id), body.n, body.budget,
+                body.exploration)  # fmt: skip
+
     def ask_new(study_id: str, row: dict[str, Any], body: AskBody) -> dict:
-        asked = asked_points(study_id)
-        fut = ask_executor().submit(
-            rigloop.propose_new_in_store,
-            str(data / row["store"]),
-            measurement_rows(study_id),
-            asked,
-            body.n,
-            body.budget,
-            body.exploration,
-        )
+        fut = ask_executor().submit(*search_args(study_id, row, body))
         res = fut.result(timeout=900)
+        return store_proposals(study_id, res)
+
+    def store_proposals(study_id: str, res: dict[str, Any]) -> dict:
+        """Store a search's proposals as asks; the ask answer (ask ids and tell paths)."""
         now = time.time()
         with engine.begin() as c:
             for p in res["proposals"]:
@@ -756,6 +767,146 @@ def create_app(settings: Settings) -> FastAPI:
                 p["ask"] = int(aid)
                 p["tell"] = f"/v1/studies/{study_id}/asks/{int(aid)}/tell"
         return {"id": study_id, "source": "new", **to_jsonable(res)}
+
+    # -- asynchronous asks: one job per search, its files in DATA/ask-jobs/<job>/ (any HTTP
+    # process of the server answers for any job); jobs live while the server runs
+    jobs_dir = data / "ask-jobs"
+    job_threads: dict[str, threading.Thread] = {}  # this process's jobs
+    job_lock = threading.Lock()
+    host = socket.gethostname()
+    keep_jobs = 24 * 3600.0  # s a finished job's status is kept
+
+    def job_url(study_id: str, job: str) -> str:
+        return f"/v1/studies/{study_id}/ask-jobs/{job}"
+
+    def orphaned(info: dict[str, Any]) -> bool:
+        """The job's server process (on this host) is gone, or it is this process and
+        does not know the job (a restarted server with the same pid)."""
+        if info.get("host") != host:
+            return False
+        if info["pid"] == os.getpid():
+            return info["id"] not in job_threads
+        try:
+            os.kill(info["pid"], 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    def job_status(ch: rigloop.AskChannel, info: dict[str, Any]) -> dict[str, Any]:
+        prog, res = ch.progress(), ch.result()
+        out = {"job": info["id"], "id": info["study"], "status": "running",
+               "evaluations": prog["evaluations"], "budget": info["budget"],
+               "planned": prog["planned"], "n": info["n"], "exploration": info["exploration"],
+               "cancel_requested": ch.decision() == "cancel", "created_at": info["created_at"],
+               "finished_at": None, "status_url": job_url(info["study"], info["id"])}  # fmt: skip
+        if res is not None:
+            out.update({k: v for k, v in res.items() if v is not None})
+        elif orphaned(info):
+            out.update(status="failed", error="the server stopped before the search finished")
+        return out
+
+    def job_channel(study_id: str, job: str) -> tuple[rigloop.AskChannel, dict[str, Any]]:
+        info = None
+        if len(job) == 16 and all(ch in "0123456789abcdef" for ch in job):
+            ch = rigloop.AskChannel(jobs_dir / job)
+            info = ch.job()
+        if info is None or info["study"] != study_id:
+            raise ApiError(404, f"ask job {job}: no such ask job of study {study_id}")
+        return ch, info
+
+    def other_jobs(study_id: str) -> list[tuple[rigloop.AskChannel, dict[str, Any]]]:
+        out = []
+        for folder in sorted(jobs_dir.glob("*")) if jobs_dir.exists() else []:
+            ch = rigloop.AskChannel(folder)
+            info = ch.job()
+            if info is None:
+                continue
+            finished = ch.result() is not None or orphaned(info)
+            if finished and time.time() - info["created_at"] > keep_jobs:
+                import shutil
+
+                shutil.rmtree(folder, ignore_errors=True)
+            elif not finished and info["study"] == study_id:
+                out.append((ch, info))
+        return out
+
+    def start_ask_job(study_id: str, row: dict[str, Any], body: AskBody,
+                      who: Principal) -> JSONResponse:  # fmt: skip
+        with job_lock:
+            running = other_jobs(study_id)
+            if running:
+                # it would propose the same sets: the asks it stores are not seen yet
+                j = running[0][1]["id"]
+                raise ApiError(409, f"study {study_id}: ask job {j} is still running (GET "
+                               f"{job_url(study_id, j)}; DELETE it to cancel)")  # fmt: skip
+            job = secrets.token_hex(8)
+            folder = jobs_dir / job
+            folder.mkdir(parents=True)
+            ch = rigloop.AskChannel(folder)
+            info = {"id": job, "study": study_id, "by": who.name, "n": body.n,
+                    "budget": body.budget, "exploration": body.exploration,
+                    "created_at": time.time(), "host": host, "pid": os.getpid()}  # fmt: skip
+            ch.write_job(info)
+            fut = ask_executor().submit(*search_args(study_id, row, body), str(folder))
+            t = threading.Thread(target=finish_ask_job, args=(study_id, ch, fut), daemon=True,
+                                 name=f"ask-job-{job}")  # fmt: skip
+            job_threads[job] = t
+            t.start()
+        return JSONResponse(job_status(ch, info), status_code=202,
+                            headers={"location": job_url(study_id, job)})  # fmt: skip
+
+    def finish_ask_job(study_id: str, ch: rigloop.AskChannel, fut) -> None:
+        """Wait for the job's search; store its proposals unless it was cancelled (the
+        first decision of cancel and store wins, so a job is never both)."""
+
+        def failed(e: BaseException) -> None:
+            line = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            ch.write_result({"status": "failed", "error": line, "finished_at": time.time()})
+
+        try:
+            res = fut.result(timeout=900)
+        except BaseException as e:  # the search failed, timed out or its process died
+            failed(e)
+            return
+        done = {"evaluations": res["evaluations"], "planned": res.get("planned")}
+        if res.get("cancelled") or ch.decide("store") == "cancel":
+            ch.write_result({"status": "cancelled", **done, "finished_at": time.time()})
+            return
+        try:
+            out = store_proposals(study_id, res)
+        except BaseException as e:
+            failed(e)
+            return
+        ch.write_result({"status": "done", **done, "result": json.loads(dumps(out)),
+                         "finished_at": time.time()})  # fmt: skip
+
+    @app.get("/v1/studies/{study_id}/ask-jobs/{job}", tags=["rig in the loop"])
+    def get_ask_job(study_id: str, job: str, who: Principal = Depends(principal)) -> dict:
+        """An asynchronous ask (``wait: false``): running with the model evaluations done
+        so far, then done (with the proposals, as the blocking ask answers them),
+        cancelled or failed."""
+        own_study(study_id, who)
+        return job_status(*job_channel(study_id, job))
+
+    @app.delete("/v1/studies/{study_id}/ask-jobs/{job}", tags=["rig in the loop"])
+    def cancel_ask_job(study_id: str, job: str, who: Principal = Depends(principal)):
+        """Cancel a running asynchronous ask: its search stops after the current batch of
+        model evaluations and nothing is stored (409 once it is finished)."""
+        own_study(study_id, who)
+        ch, info = job_channel(study_id, job)
+        st = job_status(ch, info)
+        if st["status"] != "running":
+            raise ApiError(409, f"ask job {job}: already {st['status']}, nothing to cancel")
+        if ch.decide("cancel") != "cancel":
+            raise ApiError(409, f"ask job {job}: the search is done, its proposals are being "
+                           "stored")  # fmt: skip
+        t0 = time.monotonic()
+        while ch.result() is None and time.monotonic() - t0 < 10.0 and not orphaned(info):
+            time.sleep(0.05)  # the search stops after its current batch
+        st = job_status(ch, info)
+        return JSONResponse(st, status_code=202 if st["status"] == "running" else 200)
 
     def check_tell(row: dict[str, Any], body: TellBody) -> None:
         import math

@@ -11,6 +11,10 @@ non-dominated set of the corrected values, ordered by the first objective.
 
 from __future__ import annotations
 
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,7 +22,8 @@ import numpy as np
 from rpb_opt.search.report import non_dominated, objective_matrix, violation
 
 __all__ = ["latest_measurements", "corrected_objectives", "propose", "comparison", "ResidualGP",
-           "observations", "correction_models", "propose_new", "propose_new_in_store"]  # fmt: skip
+           "observations", "correction_models", "propose_new", "propose_new_in_store",
+           "AskChannel", "AskCancelled"]  # fmt: skip
 
 
 def latest_measurements(rows: list[dict[str, Any]]) -> dict[int, dict[str, Any]]:
@@ -255,7 +260,8 @@ class _Point:
 
 def propose_new(study, obs: list[dict[str, Any]], asked_params: list[dict[str, float]],
                 n: int, budget: int = 300, min_separation: float = 0.02,
-                exploration: float = 0.0) -> dict[str, Any]:  # fmt: skip
+                exploration: float = 0.0,
+                progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:  # fmt: skip
     """``n`` new parameter sets (no store trial, no earlier ask) from the study's
     derivative-free optimiser (differential evolution with the study's population size and
     seed, started from the best corrected trial) run on the objectives corrected by the
@@ -275,7 +281,13 @@ def propose_new(study, obs: list[dict[str, Any]], asked_params: list[dict[str, f
     (Srinivas et al. 2010, GP-UCB; Rasmussen & Williams 2006, eq. 2.26): a set where the
     model error is uncertain, far from the told ones, is worth testing for what the rig
     would teach. Feasibility is judged on the corrected mean; kappa = 0 is pure
-    exploitation of the corrected model."""
+    exploitation of the corrected model.
+
+    ``progress(evaluations, planned)``, if given, is called before the first search and
+    after every batch of model evaluations (one generation of a search) with the model
+    evaluations done so far and the most the searches will make (each stops earlier when
+    its population converges); an exception it raises stops the search there. It only
+    observes: the result is the same with or without it."""
     from scipy.optimize import differential_evolution
 
     from rpb_opt.search.metrics import Evaluator
@@ -336,6 +348,11 @@ def propose_new(study, obs: list[dict[str, Any]], asked_params: list[dict[str, f
     opt = cfg.optimiser
     per = max(1, budget // max(1, len(scs)))
     gens = max(1, per // (opt.popsize * d) - 1)
+    # differential evolution evaluates its population (max(5, popsize * d) members) once
+    # at the start and once per generation
+    planned = len(scs) * max(5, opt.popsize * d) * (gens + 1)
+    if progress is not None:
+        progress(0, planned)
     searches, nfev = [], 0
     for j, sc in enumerate(scs):
         x0 = None
@@ -348,6 +365,8 @@ def propose_new(study, obs: list[dict[str, Any]], asked_params: list[dict[str, f
             corrected = correct(U, model(U))
             pool.extend((U[i], None if c is None else c[0], None if c is None else c[1])
                         for i, c in enumerate(corrected))  # fmt: skip
+            if progress is not None:
+                progress(len(pool), planned)  # every point of the pool is one model run
             return values(sc, corrected)
 
         res = differential_evolution(
@@ -413,18 +432,108 @@ def _model_of(corrected: dict[str, float], gps: dict[str, ResidualGP], u: np.nda
     return keys, vals
 
 
+class AskCancelled(Exception):
+    """A search stopped by its cancel request after ``evaluations`` model evaluations."""
+
+    def __init__(self, evaluations: int, planned: int | None) -> None:
+        super().__init__(f"cancelled after {evaluations} model evaluations")
+        self.evaluations, self.planned = evaluations, planned
+
+
+class AskChannel:
+    """The files through which an asynchronous ask's search, run in another process, and
+    the server's HTTP processes talk (a folder per ask job):
+
+    - ``progress.json``: ``{"evaluations", "planned"}``, replaced atomically by the search
+      process after every batch of model evaluations (a reader never sees half a file);
+    - ``decision``: ``cancel`` or ``store``, made once by whoever comes first (a cancel
+      request, or the server storing the finished search's proposals) with an atomic
+      ``link``, so that a job is never both cancelled and stored; the search checks it
+      after every batch and stops at ``cancel``;
+    - ``job.json`` and ``result.json``: what was asked, and the outcome, written by the
+      server."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+
+    def _write(self, name: str, obj: Any) -> None:
+        tmp = self.folder / f".{name}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(obj))
+        os.replace(tmp, self.folder / name)
+
+    def _read(self, name: str) -> Any:
+        try:
+            return json.loads((self.folder / name).read_text())
+        except FileNotFoundError:
+            return None
+
+    def report(self, evaluations: int, planned: int) -> None:
+        self._write("progress.json", {"evaluations": int(evaluations), "planned": int(planned)})
+
+    def progress(self) -> dict[str, int]:
+        return self._read("progress.json") or {"evaluations": 0, "planned": None}
+
+    def write_job(self, job: dict[str, Any]) -> None:
+        self._write("job.json", job)
+
+    def job(self) -> dict[str, Any] | None:
+        return self._read("job.json")
+
+    def write_result(self, result: dict[str, Any]) -> None:
+        self._write("result.json", result)
+
+    def result(self) -> dict[str, Any] | None:
+        return self._read("result.json")
+
+    def decision(self) -> str | None:
+        try:
+            return (self.folder / "decision").read_text()
+        except FileNotFoundError:
+            return None
+
+    def decide(self, what: str) -> str:
+        """Make the decision ``what`` unless one was made; the decision in force."""
+        tmp = self.folder / f".decision.{os.getpid()}.{what}"
+        tmp.write_text(what)
+        try:
+            os.link(tmp, self.folder / "decision")  # fails if it exists: one decision
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink()
+        return self.decision() or what
+
+
 def propose_new_in_store(store: str, told_rows: list[dict[str, Any]],
                          asked: dict[int, dict[str, Any]], n: int, budget: int,
-                         exploration: float = 0.0) -> dict[str, Any]:  # fmt: skip
+                         exploration: float = 0.0,
+                         channel: str | None = None) -> dict[str, Any]:  # fmt: skip
     """:func:`propose_new` for the study store at ``store`` (read only): the entry point of
-    the server's ask process, so the model evaluations never hold the HTTP server's GIL."""
+    the server's ask process, so the model evaluations never hold the HTTP server's GIL.
+
+    With ``channel`` (an :class:`AskChannel` folder) the search reports its model
+    evaluations there and stops when a cancel is decided; a cancelled search returns
+    ``{"cancelled": True, "evaluations": k, "planned": ...}``."""
     from rpb_opt.search.study import Study
+
+    ch = AskChannel(channel) if channel is not None else None
+    if ch is not None and ch.decision() == "cancel":  # cancelled while queued
+        return {"cancelled": True, "evaluations": 0, "planned": None}
+
+    def progress(evaluations: int, planned: int) -> None:
+        ch.report(evaluations, planned)
+        if ch.decision() == "cancel":
+            raise AskCancelled(evaluations, planned)
 
     study = Study.load(store)
     try:
         obs = observations(study, told_rows, asked)
-        res = propose_new(study, obs, [a["params"] for a in asked.values()], n, budget,
-                          exploration=exploration)  # fmt: skip
+        try:
+            res = propose_new(study, obs, [a["params"] for a in asked.values()], n, budget,
+                              exploration=exploration,
+                              progress=None if ch is None else progress)  # fmt: skip
+        except AskCancelled as e:
+            return {"cancelled": True, "evaluations": e.evaluations, "planned": e.planned}
         res["told"] = len(obs)
         return res
     finally:
