@@ -693,7 +693,9 @@ def create_app(settings: Settings) -> FastAPI:
 
     def ask_executor():
         """One process for the asks' searches (model evaluations off the HTTP server's
-        GIL), started on the first ask."""
+        GIL), started on the first ask by a thread that lives as long as the server: the
+        process dies with the thread that started it (PR_SET_PDEATHSIG), and the thread
+        pool's request threads exit when idle, which an ask job outlives."""
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
@@ -701,9 +703,21 @@ def create_app(settings: Settings) -> FastAPI:
 
         with ask_pool_lock:
             if "pool" not in ask_pool:
-                ask_pool["pool"] = ProcessPoolExecutor(
+                pool = ProcessPoolExecutor(
                     1, mp_context=multiprocessing.get_context("spawn"),
                     initializer=_die_with_parent)  # fmt: skip
+                started = threading.Event()
+
+                def keeper() -> None:
+                    try:
+                        pool.submit(int).result()  # the process is spawned by this thread
+                    finally:
+                        started.set()
+                    threading.Event().wait()
+
+                threading.Thread(target=keeper, daemon=True, name="ask-process").start()
+                started.wait()
+                ask_pool["pool"] = pool
             return ask_pool["pool"]
 
     def asked_points(study_id: str) -> dict[int, dict[str, Any]]:

@@ -8,6 +8,7 @@ let asksKey = null;  // the asks last drawn: redrawn only when they change, so t
                      // tell form keeps what was typed while the page polls
 let asksSeq = 0, asksDrawn = 0;  // a slow answer never overwrites a newer one
 let tellOpen = null; // {ask, row}: the open tell form's table row
+let askJob = null;   // {sid, url}: the asynchronous ask this page is following
 
 function token() { return sessionStorage.getItem("rpbToken"); }
 
@@ -48,6 +49,7 @@ async function route() {
     $("#who").textContent = me.name + (me.admin ? " (admin)" : "");
   } catch (e) { return; }
   const m = location.hash.match(/^#\/study\/([0-9a-f]+)/);
+  if (!m || (askJob && askJob.sid !== m[1])) askJobEnd();  // it runs on; the page stops following it
   if (m) {
     plotKey = null; asksKey = null; tellOpen = null;
     show("view-study");
@@ -294,6 +296,7 @@ function askBody() {
     // the ranges are the API's (its 422 names the field and the bound)
     body.exploration = formNumber($("#ask-exploration"));
     body.budget = formNumber($("#ask-budget"));
+    body.wait = false;  // an ask job: its progress shown, cancellable
   }
   return body;
 }
@@ -317,14 +320,83 @@ async function askSubmit(ev) {
   try {
     const res = await api("/v1/studies/" + id + "/ask", {
       method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(body) });
-    const ids = res.proposals.map((p) => p.ask).filter((a) => a !== undefined);
-    status.textContent = res.proposals.length === 0 ? "no new set found (nothing feasible and unseen)"
-      : res.proposals.length + " set(s) asked" + (ids.length ? ": ask " + ids.join(", ") : "");
+    if (res.job !== undefined) { askJobFollow(id, res); return; }  // the button stays disabled
     await studyView(id);
+    status.textContent = askedLine(res);
   } catch (e) {
     status.textContent = "";
     out.textContent = "Ask refused: " + errorLine(e);
-  } finally { button.disabled = false; }
+  } finally { if (!askJob) button.disabled = false; }
+}
+
+function askedLine(res) {
+  const ids = res.proposals.map((p) => p.ask).filter((a) => a !== undefined);
+  return res.proposals.length === 0 ? "no new set found (nothing feasible and unseen)"
+    : res.proposals.length + " set(s) asked" + (ids.length ? ": ask " + ids.join(", ") : "");
+}
+
+// -- an ask for new sets runs as a job: its model evaluations shown, a Cancel button --------
+function askJobShow(st) {
+  const bar = $("#ask-progress");
+  bar.max = st.budget; bar.value = Math.min(st.evaluations, st.budget);
+  $("#ask-progress-text").textContent = st.evaluations + " / " + st.budget + " model evaluations";
+}
+
+function askJobEnd() {
+  askJob = null;
+  $("#ask-job").hidden = true;
+  $("#ask-button").disabled = false; $("#ask-cancel").disabled = false;
+}
+
+async function askJobFollow(sid, st) {
+  // one poll chain per job, every 0.5 s, until it is done, cancelled or failed
+  const job = { sid, url: st.status_url };
+  askJob = job;
+  askJobShow(st);
+  $("#ask-job").dataset.job = st.job;
+  $("#ask-job").hidden = false;
+  while (askJob === job) {
+    await new Promise((ok) => setTimeout(ok, 500));
+    if (askJob !== job) return;
+    try { st = await api(job.url); }
+    catch (e) {
+      if (askJob !== job) return;
+      askJobEnd();
+      $("#ask-result").textContent = "";
+      $("#ask-error").textContent = "Ask lost: " + errorLine(e);
+      return;
+    }
+    if (askJob !== job) return;
+    askJobShow(st);
+    if (st.status === "running") continue;
+    const status = $("#ask-result");
+    if (st.status === "done") {
+      await studyView(sid);
+      if (askJob !== job) return;
+      status.textContent = askedLine(st.result);
+    } else if (st.status === "cancelled") {
+      status.textContent = "Ask cancelled after " + st.evaluations + " of " + st.budget +
+        " model evaluations: nothing stored";
+    } else {
+      status.textContent = "";
+      $("#ask-error").textContent = "Ask failed: " + (st.error || st.status);
+    }
+    askJobEnd();
+  }
+}
+
+async function askCancel() {
+  // the search stops after its current batch of model evaluations; the poll shows it
+  const job = askJob;
+  if (!job) return;
+  $("#ask-cancel").disabled = true;
+  $("#ask-result").textContent = "cancelling...";
+  try { await api(job.url, { method: "DELETE" }); }
+  catch (e) {
+    if (askJob !== job || e.status === 409) return;  // finished meanwhile: the poll says how
+    $("#ask-error").textContent = "Cancel refused: " + errorLine(e);
+    $("#ask-cancel").disabled = false;
+  }
 }
 
 function labelled(parent, id, text, input) {
@@ -489,6 +561,7 @@ $("#login-form").addEventListener("submit", async (ev) => {
 });
 $("#export-button").addEventListener("click", exportBest);
 $("#ask-form").addEventListener("submit", askSubmit);
+$("#ask-cancel").addEventListener("click", askCancel);
 $("#ask-source").addEventListener("change", () => {
   // exploration and the evaluation budget steer the search for new sets only
   const fresh = $("#ask-source").value === "new";
