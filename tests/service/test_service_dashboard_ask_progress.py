@@ -97,7 +97,7 @@ def test_dashboard_ask_progress_and_cancel(browser, service):  # noqa: F811 - fi
     job2 = browser.find_element(By.ID, "ask-job").get_attribute("data-job")
     cancel = browser.find_element(By.ID, "ask-cancel")
     assert cancel.tag_name == "button" and cancel.text == "Cancel"
-    cancel.click()
+    cancel.send_keys(Keys.ENTER)  # from the keyboard
     wait.until(lambda d: text(d, "#ask-result").startswith("Ask cancelled"))
     line = text(browser, "#ask-result")
     m = re.fullmatch(r"Ask cancelled after (\d+) of 5000 model evaluations: nothing stored", line)
@@ -109,6 +109,8 @@ def test_dashboard_ask_progress_and_cancel(browser, service):  # noqa: F811 - fi
     assert api.get(f"/v1/studies/{sid}/asks").json()["asks"] == listed  # nothing stored
     assert not bar(browser)[3] and text(browser, "#ask-error") == ""
     assert browser.find_element(By.ID, "ask-button").get_attribute("disabled") is None
+    # the focus, on the Cancel button now hidden, is back on the Ask button
+    assert browser.switch_to.active_element.get_attribute("id") == "ask-button"
     assert rows(browser) == drawn  # the table as it was
     browser.save_screenshot(str(ART / "rig_ask_cancelled.png"))
 

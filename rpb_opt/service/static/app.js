@@ -308,6 +308,7 @@ function markInvalid(form, input) {
 
 async function askSubmit(ev) {
   ev.preventDefault();
+  if (askJob) return;  // one ask job at a time from the page
   const id = location.hash.split("/")[2];
   const form = $("#ask-form"), out = $("#ask-error"), status = $("#ask-result"), button = $("#ask-button");
   out.textContent = ""; status.textContent = "";
@@ -343,9 +344,11 @@ function askJobShow(st) {
 }
 
 function askJobEnd() {
+  const focused = $("#ask-job").contains(document.activeElement);
   askJob = null;
   $("#ask-job").hidden = true;
-  $("#ask-button").disabled = false; $("#ask-cancel").disabled = false;
+  $("#ask-button").disabled = false; $("#ask-cancel").removeAttribute("aria-disabled");
+  if (focused) $("#ask-button").focus();  // not lost with the hidden Cancel button
 }
 
 async function askJobFollow(sid, st) {
@@ -355,12 +358,14 @@ async function askJobFollow(sid, st) {
   askJobShow(st);
   $("#ask-job").dataset.job = st.job;
   $("#ask-job").hidden = false;
+  let misses = 0;  // polls in a row without an answer
   while (askJob === job) {
     await new Promise((ok) => setTimeout(ok, 500));
     if (askJob !== job) return;
-    try { st = await api(job.url); }
+    try { st = await api(job.url); misses = 0; }
     catch (e) {
       if (askJob !== job) return;
+      if (!e.status && ++misses < 5) continue;  // the network, not the server's refusal
       askJobEnd();
       $("#ask-result").textContent = "";
       $("#ask-error").textContent = "Ask lost: " + errorLine(e);
@@ -387,15 +392,18 @@ async function askJobFollow(sid, st) {
 
 async function askCancel() {
   // the search stops after its current batch of model evaluations; the poll shows it
+  // (aria-disabled, not disabled, while it is sent: a disabled button would drop the focus)
   const job = askJob;
-  if (!job) return;
-  $("#ask-cancel").disabled = true;
+  if (!job || job.cancelling) return;
+  job.cancelling = true;
+  $("#ask-cancel").setAttribute("aria-disabled", "true");
   $("#ask-result").textContent = "cancelling...";
   try { await api(job.url, { method: "DELETE" }); }
   catch (e) {
     if (askJob !== job || e.status === 409) return;  // finished meanwhile: the poll says how
     $("#ask-error").textContent = "Cancel refused: " + errorLine(e);
-    $("#ask-cancel").disabled = false;
+    job.cancelling = false;
+    $("#ask-cancel").removeAttribute("aria-disabled");
   }
 }
 
