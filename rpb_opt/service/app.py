@@ -710,7 +710,7 @@ def create_app(settings: Settings) -> FastAPI:
 
                 def keeper() -> None:
                     try:
-                        pool.submit(int).result()  # the process is spawned by this thread
+                        pool.submit(int)  # spawns the process from this thread, at once
                     finally:
                         started.set()
                     threading.Event().wait()
