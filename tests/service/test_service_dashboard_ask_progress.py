@@ -9,11 +9,11 @@ import re
 
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
-from selenium.webdriver.support import expected_conditions as EC
 from selenium.webdriver.support.ui import Select, WebDriverWait
 from test_service_api import Api, wait_done
 from test_service_ask_jobs import POPSIZE, planned, slow_study
 from test_service_dashboard import ART, browser, service, text  # noqa: F401 - fixtures
+from test_service_dashboard_rigloop import open_complete_study, typed
 
 GEN = 2 * POPSIZE  # model evaluations per generation (two free parameters)
 
@@ -33,11 +33,6 @@ def rows(drv) -> list[tuple[str, str]]:
     return [(r.get_attribute("data-ask"), r.get_attribute("data-metric")) for r in trs]
 
 
-def typed(field, value: str) -> None:
-    field.clear()
-    field.send_keys(value)
-
-
 def test_dashboard_ask_progress_and_cancel(browser, service):  # noqa: F811 - fixtures
     ART.mkdir(parents=True, exist_ok=True)
     srv, tok = service
@@ -45,13 +40,7 @@ def test_dashboard_ask_progress_and_cancel(browser, service):  # noqa: F811 - fi
     wait = WebDriverWait(browser, 300, poll_frequency=0.05)
     sid = api.post("/v1/studies", json=slow_study("ask_progress")).json()["id"]
     assert wait_done(api, sid, 300)["status"] == "complete"
-    browser.get(srv.url + "/ui")
-    wait.until(EC.visibility_of_element_located((By.ID, "login-token")))
-    browser.find_element(By.ID, "login-token").send_keys(tok + Keys.ENTER)
-    wait.until(EC.visibility_of_element_located((By.ID, "study-list")))
-    browser.get(f"{srv.url}/ui#/study/{sid}")
-    wait.until(lambda d: text(d, "#study-status") == "complete")
-    wait.until(EC.visibility_of_element_located((By.ID, "asks-empty")))
+    open_complete_study(browser, wait, srv.url, tok, sid)
     assert not bar(browser)[3]  # no job, no bar
     # the bar is labelled; a <progress> gives assistive technology its value and max
     label = "return document.getElementById('ask-progress').labels[0].textContent;"

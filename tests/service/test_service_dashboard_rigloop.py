@@ -43,6 +43,17 @@ def params_shown(cell: str) -> dict[str, float]:
     return {k: float(v) for k, v in (kv.split("=") for kv in cell.split(", "))}
 
 
+def open_complete_study(drv, wait, url: str, tok: str, sid: str) -> None:
+    """Log in with ``tok`` and open the page of the complete study ``sid`` (no asks yet)."""
+    drv.get(url + "/ui")
+    wait.until(EC.visibility_of_element_located((By.ID, "login-token")))
+    drv.find_element(By.ID, "login-token").send_keys(tok + Keys.ENTER)
+    wait.until(EC.visibility_of_element_located((By.ID, "study-list")))
+    drv.get(f"{url}/ui#/study/{sid}")
+    wait.until(lambda d: text(d, "#study-status") == "complete")
+    wait.until(EC.visibility_of_element_located((By.ID, "asks-empty")))
+
+
 def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     ART.mkdir(parents=True, exist_ok=True)
     srv, tok = service
@@ -51,13 +62,7 @@ def test_dashboard_ask_and_tell(browser, service):  # noqa: F811 - fixtures
     sid = api.post("/v1/studies", json=tiny_study(name="rig_loop", size=32, chunk=4)).json()["id"]
     s = wait_done(api, sid)
     assert s["status"] == "complete"
-    browser.get(srv.url + "/ui")
-    wait.until(EC.visibility_of_element_located((By.ID, "login-token")))
-    browser.find_element(By.ID, "login-token").send_keys(tok + Keys.ENTER)
-    wait.until(EC.visibility_of_element_located((By.ID, "study-list")))
-    browser.get(f"{srv.url}/ui#/study/{sid}")
-    wait.until(lambda d: text(d, "#study-status") == "complete")
-    wait.until(EC.visibility_of_element_located((By.ID, "asks-empty")))
+    open_complete_study(browser, wait, srv.url, tok, sid)
     # every input of the form has a label; the controls are buttons, reachable by keyboard
     assert all(lab.strip() for _, lab in labelled_inputs(browser, "#ask-form"))
     assert browser.find_element(By.ID, "ask-button").get_attribute("tabIndex") == "0"
